@@ -1,0 +1,237 @@
+"""The packing file: a periodic assembly of disks and its contacts, in HDF5 or NPZ.
+
+Arrays (all required unless marked optional):
+
+=========  =========  ==========================================================
+name       shape      meaning
+=========  =========  ==========================================================
+box        (2,)       (Lx, Ly) of the periodic box, > 0
+x          (N, 2)     disk centres (any origin; wrapped into the box on use)
+r          (N,)       radii, > 0
+contacts   (M, 2)     int pairs (p, q), 0 <= p, q < N, p != q
+shift      (M, 2)     int periodic image of q, so that the branch vector is
+                      l = x[q] + shift * box - x[p]
+fn, ft     (M,)       optional: normal and tangential contact forces (DEM output)
+...                   any other optional array is kept as it is
+=========  =========  ==========================================================
+
+HDF5 keeps the arrays as root datasets and the metadata (generation parameters,
+statistics) as root attributes; a dict or list attribute is stored as a JSON string
+whose name ends in ``.json``. NPZ keeps only arrays (a ``attrs_json`` 0-d string
+array carries the metadata when present). Files are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from granfem.errors import InputError
+
+REQUIRED = ("box", "x", "r", "contacts", "shift")
+MAX_BRANCH_OVER_RADII = 1.5  # |l| <= 1.5 (r_p + r_q): longer is not a contact
+
+
+@dataclass
+class Packing:
+    """A periodic packing of disks with its (unfiltered) contact list."""
+
+    box: np.ndarray
+    x: np.ndarray
+    r: np.ndarray
+    contacts: np.ndarray
+    shift: np.ndarray
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    attrs: dict = field(default_factory=dict)
+    source: str = "<memory>"
+
+    @property
+    def n_particles(self) -> int:
+        return len(self.r)
+
+    @property
+    def n_contacts(self) -> int:
+        return len(self.contacts)
+
+    def branch(self) -> np.ndarray:
+        """Branch vectors l = x[q] + shift * box - x[p], shape (M, 2)."""
+        p, q = self.contacts.T
+        return self.x[q] + self.shift * self.box - self.x[p]
+
+    def validate(self) -> "Packing":
+        """Check shapes, values and the contact list; raise InputError naming the field."""
+        src = self.source
+        box = _float_array(src, "box", self.box, (2,))
+        x = _float_array(src, "x", self.x, (None, 2))
+        n = len(x)
+        r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
+        contacts = _int_array(src, "contacts", self.contacts, (None, 2))
+        m = len(contacts)
+        shift = _int_array(src, "shift", self.shift, (m,), shape_text="(M, 2) with M = len(contacts)",
+                           ncols=2)
+        if np.any(box <= 0):
+            raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
+        if n == 0:
+            raise InputError(src, "x", "at least one particle, got an empty array")
+        bad = np.flatnonzero(r <= 0)
+        if bad.size:
+            raise InputError(src, "r", f"radii > 0, got r[{bad[0]}] = {r[bad[0]]}")
+        if m:
+            bad = np.flatnonzero((contacts < 0) | (contacts >= n))
+            if bad.size:
+                i = bad[0] // 2
+                raise InputError(src, "contacts", f"indices in [0, {n}), got contacts[{i}] = "
+                                 f"{contacts[i].tolist()}")
+            bad = np.flatnonzero(contacts[:, 0] == contacts[:, 1])
+            if bad.size:
+                raise InputError(src, "contacts", f"no self-contacts, got contacts[{bad[0]}] = "
+                                 f"{contacts[bad[0]].tolist()}")
+            _check_duplicates(src, contacts, shift)
+        self.box, self.x, self.r, self.contacts, self.shift = box, x, r, contacts, shift
+        for name, value in self.extra.items():
+            arr = np.asarray(value)
+            if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+                raise InputError(src, name, "finite values")
+            if name in ("fn", "ft") and arr.shape != (m,):
+                raise InputError(src, name, f"shape (M,) = ({m},), got {arr.shape}")
+            self.extra[name] = arr
+        if m:
+            length = np.linalg.norm(self.branch(), axis=1)
+            reach = self.r[contacts[:, 0]] + self.r[contacts[:, 1]]
+            bad = np.flatnonzero(length <= 1e-12 * reach)
+            if bad.size:
+                raise InputError(src, "contacts", f"branch vectors of non-zero length, contact "
+                                 f"{bad[0]} {contacts[bad[0]].tolist()} has |l| = {length[bad[0]]}")
+            bad = np.flatnonzero(length > MAX_BRANCH_OVER_RADII * reach)
+            if bad.size:
+                i = bad[0]
+                raise InputError(src, "shift", f"branch vectors no longer than "
+                                 f"{MAX_BRANCH_OVER_RADII} (r_p + r_q): contact {i} "
+                                 f"{contacts[i].tolist()} with shift {shift[i].tolist()} has "
+                                 f"|l| = {length[i]:.6g} > {MAX_BRANCH_OVER_RADII * reach[i]:.6g}")
+        return self
+
+
+def _float_array(src, name, value, shape, shape_text=None):
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "iuf":
+        raise InputError(src, name, f"a numeric array, got dtype {arr.dtype}")
+    arr = arr.astype(np.float64)
+    _check_shape(src, name, arr, shape, shape_text)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(src, name, "finite values (no NaN or inf)")
+    return arr
+
+
+def _int_array(src, name, value, shape, shape_text=None, ncols=None):
+    arr = np.asarray(value)
+    if ncols is not None:
+        shape = (shape[0], ncols)
+    if arr.size == 0 and arr.ndim == 1:
+        arr = arr.reshape(0, shape[1])
+    if arr.dtype.kind == "f":
+        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+            raise InputError(src, name, "integer values")
+    elif arr.dtype.kind not in "iu":
+        raise InputError(src, name, f"an integer array, got dtype {arr.dtype}")
+    arr = arr.astype(np.int64)
+    _check_shape(src, name, arr, shape, shape_text)
+    return arr
+
+
+def _check_shape(src, name, arr, shape, shape_text):
+    ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
+    if not ok:
+        want = shape_text or "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise InputError(src, name, f"shape {want}, got {arr.shape}")
+
+
+def _check_duplicates(src, contacts, shift):
+    """(p, q, s) and (q, p, -s) are the same contact: each may appear once."""
+    p, q = contacts.T
+    swap = p > q
+    key = np.column_stack([np.where(swap, q, p), np.where(swap, p, q),
+                           np.where(swap[:, None], -shift, shift)])
+    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        dup_key = key[first[np.argmax(counts > 1)]]
+        where = np.flatnonzero(np.all(key == dup_key, axis=1))
+        raise InputError(src, "contacts", f"each contact once, but contacts {where.tolist()} "
+                         f"are all the pair {dup_key[:2].tolist()} with image {dup_key[2:].tolist()}")
+
+
+def read_packing(path) -> Packing:
+    """Read and validate a packing from ``.h5``/``.hdf5`` or ``.npz``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file", "an existing HDF5 (.h5) or NPZ (.npz) packing file")
+    arrays, attrs = _read_arrays(path)
+    missing = [name for name in REQUIRED if name not in arrays]
+    if missing:
+        raise InputError(path, missing[0], f"a required array (file has {sorted(arrays)})")
+    extra = {k: v for k, v in arrays.items() if k not in REQUIRED}
+    packing = Packing(*(arrays[k] for k in REQUIRED), extra=extra, attrs=attrs, source=str(path))
+    return packing.validate()
+
+
+def _read_arrays(path: Path):
+    with open(path, "rb") as f:
+        magic = f.read(8)
+    if magic == b"\x89HDF\r\n\x1a\n":
+        import h5py
+
+        arrays, attrs = {}, {}
+        with h5py.File(path, "r") as h5:
+            for name, item in h5.items():
+                if isinstance(item, h5py.Dataset):
+                    arrays[name] = item[()]
+            for name, value in h5.attrs.items():
+                if isinstance(value, bytes):
+                    value = value.decode()
+                if name.endswith(".json"):
+                    attrs[name[: -len(".json")]] = json.loads(value)
+                else:
+                    attrs[name] = value.item() if isinstance(value, np.generic) else value
+        return arrays, attrs
+    if magic[:4] == b"PK\x03\x04":
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                arrays = {name: npz[name] for name in npz.files}
+        except (ValueError, zipfile.BadZipFile, OSError) as exc:
+            raise InputError(path, "file", f"a readable NPZ archive ({exc})") from None
+        attrs = json.loads(str(arrays.pop("attrs_json"))) if "attrs_json" in arrays else {}
+        return arrays, attrs
+    raise InputError(path, "file", "an HDF5 or NPZ file (its first bytes are neither)")
+
+
+def write_packing(path, packing: Packing) -> Path:
+    """Write ``packing`` as HDF5, atomically (a temporary file renamed into place)."""
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as h5:
+            for name in REQUIRED:
+                h5.create_dataset(name, data=np.asarray(getattr(packing, name)))
+            for name, value in packing.extra.items():
+                h5.create_dataset(name, data=np.asarray(value))
+            for name, value in packing.attrs.items():
+                if isinstance(value, (dict, list, tuple)):
+                    h5.attrs[name + ".json"] = json.dumps(value)
+                else:
+                    h5.attrs[name] = value
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
