@@ -1,0 +1,97 @@
+"""The contact network a run models: active particles as nodes, kept contacts as elements.
+
+Rattlers and the contacts removed by the Section 4 filtering are left out. Nodes are the
+active particles in a space-filling-curve (Morton) order of their centres, so that a
+contiguous range of nodes, the part of one MPI rank, is a compact region of the box.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from granfem.model.element import contact_frames, lever_arms
+from granfem.packing.filtering import FilterResult, filter_contacts
+from granfem.packing.io import Packing
+
+
+@dataclass
+class Network:
+    """Geometry of the modelled contact network (no stiffness, no PETSc)."""
+
+    packing: Packing
+    filtering: FilterResult
+    particle: np.ndarray   # (n_nodes,) packing index of each node
+    contacts: np.ndarray   # (M, 2) node indices (tail p, head q) of the kept contacts
+    contact_id: np.ndarray  # (M,) index of each kept contact in the packing's contact list
+    branch: np.ndarray     # (M, 2) l = X^q - X^p, with the periodic image
+    normal: np.ndarray     # (M, 2)
+    tangent: np.ndarray    # (M, 2)
+    length: np.ndarray     # (M,)
+    radius: np.ndarray     # (n_nodes,)
+    position: np.ndarray   # (n_nodes, 2) centres wrapped into [0, box)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.particle)
+
+    @property
+    def n_contacts(self) -> int:
+        return len(self.contacts)
+
+    @property
+    def area(self) -> float:
+        """A of Eq. 2: the box area, voids included."""
+        return float(np.prod(self.packing.box))
+
+    @property
+    def coordination(self) -> float:
+        """Gamma = 2 M / N over the modelled (non-rattler) particles."""
+        return 2.0 * self.n_contacts / max(self.n_nodes, 1)
+
+    @property
+    def mean_radius(self) -> float:
+        """R-bar of Eq. 22: the mean radius of the non-rattlers."""
+        return float(self.radius.mean())
+
+    def arms(self, lever_arm: str) -> np.ndarray:
+        """Lever arms (a^p, a^q) of every contact, see granfem.model.element."""
+        p, q = self.contacts.T
+        return lever_arms(self.radius[p], self.radius[q], self.length, lever_arm)
+
+    def statistics(self) -> dict:
+        pk = self.packing
+        solids = np.pi * np.sum(pk.r**2)
+        return {"particles_in_file": pk.n_particles, "contacts_in_file": pk.n_contacts,
+                "particles": self.n_nodes, "contacts": self.n_contacts,
+                "coordination": self.coordination,
+                "rattler_fraction": 1.0 - self.n_nodes / pk.n_particles,
+                "packing_fraction": solids / self.area, "mean_radius": self.mean_radius,
+                "filtering": self.filtering.summary()}
+
+
+def morton_order(position: np.ndarray, box: np.ndarray, bits: int = 16) -> np.ndarray:
+    """Permutation sorting points along a Z-order curve of the box."""
+    cells = np.clip((position / box * (1 << bits)).astype(np.int64), 0, (1 << bits) - 1)
+    code = np.zeros(len(position), dtype=np.int64)
+    for b in range(bits):
+        code |= ((cells[:, 0] >> b) & 1) << (2 * b) | ((cells[:, 1] >> b) & 1) << (2 * b + 1)
+    return np.argsort(code, kind="stable")
+
+
+def build_network(packing: Packing, filtering: bool = True) -> Network:
+    """The network of Section 4: rattlers removed, then (if ``filtering``) unstable contacts."""
+    result = filter_contacts(packing.n_particles, packing.contacts, enabled=filtering)
+    active = np.flatnonzero(result.active)
+    wrapped = np.mod(packing.x[active], packing.box)
+    particle = active[morton_order(wrapped, packing.box)]
+    node_of = np.full(packing.n_particles, -1, dtype=np.int64)
+    node_of[particle] = np.arange(len(particle))
+    contact_id = np.flatnonzero(result.keep)
+    branch = packing.branch()[contact_id]
+    normal, tangent, length = contact_frames(branch)
+    return Network(packing=packing, filtering=result, particle=particle,
+                   contacts=node_of[packing.contacts[contact_id]], contact_id=contact_id,
+                   branch=branch, normal=normal, tangent=tangent, length=length,
+                   radius=packing.r[particle], position=np.mod(packing.x[particle], packing.box))

@@ -1,0 +1,1 @@
+"""Everything that touches PETSc: the distributed global system and its solvers."""

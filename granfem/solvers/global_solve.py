@@ -1,0 +1,169 @@
+"""The exact ("DEM-equivalent") response: the global equilibrium solve under an imposed
+periodic affine deformation (Eq. 16 over the whole assembly, every particle inner).
+
+Rigid modes: the fluctuation system is singular by the two rigid translations of the
+periodic assembly. One particle's translations are pinned (its rows and columns replaced
+by the identity, scaled by K's mean diagonal) because that works with any KSP, direct or
+iterative, and costs nothing; the solution is then shifted to zero mean translation
+(Eq. 10: fluctuations average to zero), which changes no relative displacement. Which
+particle is pinned does not change the moduli (tested).
+
+The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + LU by MUMPS
+with null-pivot detection (ICNTL(24) = 1), one factorisation for all loadings. Anything
+can be overridden on the command line or in the scene, e.g.
+``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP that does not
+converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) count the
+floppy modes of the pinned system: a mechanism.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from granfem.errors import SolverError
+from granfem.moduli import LOADINGS, contact_forces
+from granfem.solvers.system import GlobalSystem
+
+PREFIX = "granfem_global_"
+DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+
+
+@dataclass
+class Solution:
+    """Fluctuation fields of the global solve and their quality, per loading."""
+
+    fields: dict                       # loading -> PETSc Vec (zero-mean fluctuations)
+    residual_force: dict               # loading -> max |resultant force| / mean |f_n|
+    residual_moment: dict              # loading -> max |moment| / (mean |f_n| R-bar)
+    floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS LU)
+    iterations: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    options: dict = field(default_factory=dict)
+
+
+def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
+    """Set the defaults, then the scene's options, then the command line's (which win).
+
+    Scene options are put into the database under the prefix only where the command line
+    says nothing, and taken out again after ``setFromOptions``: nothing leaks."""
+    db = PETSc.Options()
+    ksp.setType(DEFAULTS["ksp_type"])
+    pc = ksp.getPC()
+    pc.setType(DEFAULTS["pc_type"])
+    pc.setFactorSolverType(DEFAULTS["pc_factor_mat_solver_type"])
+    added = []
+    for key, value in options.items():
+        name = PREFIX + key
+        if not db.hasName(name):
+            db[name] = str(value)
+            added.append(name)
+    ksp.setFromOptions()
+    for name in added:
+        db.delValue(name)
+    resolved = {"ksp_type": ksp.getType(), "pc_type": pc.getType()}
+    if pc.getType() in ("lu", "cholesky"):
+        resolved["pc_factor_mat_solver_type"] = pc.getFactorSolverType()
+    return {**resolved, **{k: str(v) for k, v in options.items()}}
+
+
+class GlobalSolver:
+    """Pinned copy of the global matrix, one KSP, solves for any affine loading."""
+
+    def __init__(self, system: GlobalSystem, pin_node: int = 0, options: dict | None = None):
+        self.system = system
+        lay = system.layout
+        t0 = time.perf_counter()
+        self.matrix = system.matrix.duplicate(copy=True)
+        self.pinned = (lay.d * pin_node + np.arange(2)).astype(PETSc.IntType)
+        mine = self.pinned[(self.pinned >= lay.dof_start) & (self.pinned < lay.dof_end)]
+        diag = system.matrix.getDiagonal()
+        scale = diag.sum() / diag.getSize()
+        diag.destroy()
+        self.matrix.zeroRowsColumns(mine, diag=scale)
+        self._pinned_mine = mine
+        self.ksp = PETSc.KSP().create(comm=system.comm)
+        self.ksp.setOptionsPrefix(PREFIX)
+        self.ksp.setOperators(self.matrix)
+        self.options = apply_options(self.ksp, options or {})
+        self.ksp.setErrorIfNotConverged(False)
+        pc = self.ksp.getPC()
+        self.mumps = pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
+        if self.mumps:
+            pc.setFactorSetUpSolverType()
+            pc.getFactorMatrix().setMumpsIcntl(24, 1)
+        self.ksp.setUp()
+        self.setup_s = time.perf_counter() - t0
+        self.floppy_modes = pc.getFactorMatrix().getMumpsInfog(28) if self.mumps else None
+
+    def solve(self, alpha) -> tuple[PETSc.Vec, int]:
+        """Zero-mean fluctuation field for the displacement gradient ``alpha``."""
+        b = self.system.affine_load(alpha)
+        b.setValues(self._pinned_mine, np.zeros(len(self._pinned_mine)))
+        b.assemble()
+        x = b.duplicate()
+        self.ksp.solve(b, x)
+        b.destroy()
+        reason = self.ksp.getConvergedReason()
+        if reason <= 0:
+            raise SolverError(f"global KSP ({self.options}) did not converge: reason {reason} "
+                              f"after {self.ksp.getIterationNumber()} iterations")
+        remove_mean_translation(x, self.system.layout)
+        return x, self.ksp.getIterationNumber()
+
+    def destroy(self):
+        self.ksp.destroy()
+        self.matrix.destroy()
+
+
+def remove_mean_translation(x: PETSc.Vec, layout) -> None:
+    """Shift the translation fluctuations to zero mean over all particles (Eq. 10)."""
+    local = x.getArray().reshape(-1, layout.d)
+    mean = layout.comm.allreduce(local[:, :2].sum(axis=0), op=MPI.SUM) / layout.n_nodes
+    local[:, :2] -= mean
+
+
+def equilibrium_residual(system: GlobalSystem, alpha, field: PETSc.Vec) -> tuple[float, float]:
+    """Section 4's measure: max resultant force / mean |f_n|, max moment / (mean |f_n| R-bar).
+
+    The generalised force on the nodes is b - K u (b the affine load, K unpinned)."""
+    b = system.affine_load(alpha)
+    r = b.duplicate()
+    system.matrix.mult(field, r)
+    r.aypx(-1.0, b)  # r = b - K u
+    res = r.getArray(readonly=True).reshape(-1, system.layout.d)
+    comm = system.comm
+    force = comm.allreduce(float(np.max(np.hypot(res[:, 0], res[:, 1]), initial=0.0)), op=MPI.MAX)
+    moment = comm.allreduce(float(np.max(np.abs(res[:, 2]), initial=0.0))
+                            if system.layout.d == 3 else 0.0, op=MPI.MAX)
+    fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
+    total = comm.allreduce(np.array([np.abs(fn).sum(), len(fn)], dtype=float), op=MPI.SUM)
+    mean_fn = total[0] / max(total[1], 1.0)
+    b.destroy()
+    r.destroy()
+    if mean_fn == 0.0:
+        return (0.0 if force == 0 else float("inf")), (0.0 if moment == 0 else float("inf"))
+    return force / mean_fn, moment / (mean_fn * system.network.mean_radius)
+
+
+def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int = 0,
+                 options: dict | None = None) -> Solution:
+    """Factorise once, solve every loading, measure the equilibrium residual of each."""
+    solver = GlobalSolver(system, pin_node=pin_node, options=options)
+    fields, res_f, res_m, its = {}, {}, {}, {}
+    t0 = time.perf_counter()
+    for name in loadings:
+        fields[name], its[name] = solver.solve(LOADINGS[name])
+    solve_s = time.perf_counter() - t0
+    for name in loadings:
+        res_f[name], res_m[name] = equilibrium_residual(system, LOADINGS[name], fields[name])
+    solution = Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
+                        floppy_modes=solver.floppy_modes, iterations=its,
+                        timings={"setup_s": solver.setup_s, "solve_s": solve_s},
+                        options=solver.options)
+    solver.destroy()
+    return solution

@@ -1,0 +1,177 @@
+"""The global equilibrium system of a contact network, distributed over MPI ranks.
+
+Particles are nodes with ``d`` DOFs each (u_1, u_2, w with rotations; u_1, u_2 when
+k_t = 0), numbered dof = d * node + k. Rank r owns a contiguous range of nodes (the
+network's nodes are in Morton order, so that range is a compact region) and inserts only
+the rows of the DOFs it owns, with global indices, from the contacts that touch them.
+
+The unknowns are the fluctuations (Eq. 10); an imposed displacement gradient alpha enters
+as the load b = -sum_c T^cT K^c U^{alpha,c} of Eqs. 16-17 (the sign makes K u = b the
+equilibrium condition: the generalised force on the nodes is b - K u). The matrix K here
+is the full, singular one (its null space holds the two rigid translations); the global
+solver pins a particle on a copy, and the sub-assembly method extracts submatrices of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from granfem.model.element import (affine_relative_displacement, element_matrices,
+                                   kinematic_matrix, spring_stiffness)
+from granfem.model.network import Network
+
+
+@dataclass(frozen=True)
+class ContactLaw:
+    """Linear contact springs of Eq. 4 and the lever arm convention of Eq. 14."""
+
+    kn: float
+    kt: float
+    lever_arm: str = "radius"
+
+    @property
+    def rotations(self) -> bool:
+        """Particle rotations are modelled only where a tangential spring can turn them."""
+        return self.kt > 0.0
+
+    @property
+    def dofs_per_node(self) -> int:
+        return 3 if self.rotations else 2
+
+
+class Layout:
+    """Which rank owns which nodes and DOFs."""
+
+    def __init__(self, comm: MPI.Comm, n_nodes: int, dofs_per_node: int):
+        self.comm, self.n_nodes, self.d = comm, n_nodes, dofs_per_node
+        size, rank = comm.Get_size(), comm.Get_rank()
+        bounds = [n_nodes * k // size for k in range(size + 1)]
+        self.node_start, self.node_end = bounds[rank], bounds[rank + 1]
+        self.dof_start, self.dof_end = self.d * self.node_start, self.d * self.node_end
+        self.n_dofs = self.d * n_nodes
+
+    @property
+    def n_local_dofs(self) -> int:
+        return self.dof_end - self.dof_start
+
+    def owns(self, nodes: np.ndarray) -> np.ndarray:
+        return (nodes >= self.node_start) & (nodes < self.node_end)
+
+    def node_dofs(self, nodes: np.ndarray) -> np.ndarray:
+        """Global DOFs of ``nodes``, shape (len(nodes), d)."""
+        return self.d * np.asarray(nodes)[:, None] + np.arange(self.d)
+
+    def create_vec(self) -> PETSc.Vec:
+        vec = PETSc.Vec().createMPI((self.n_local_dofs, self.n_dofs), comm=self.comm)
+        vec.set(0.0)
+        return vec
+
+    def sum_rows(self, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Owned part of a vector given as (global row, value) pairs, duplicates summed."""
+        mine = (rows >= self.dof_start) & (rows < self.dof_end)
+        return np.bincount(rows[mine] - self.dof_start, weights=values[mine],
+                           minlength=self.n_local_dofs)
+
+
+class GlobalSystem:
+    """K (Eqs. 14, 16 summed over every contact) and the affine loads, for one contact law."""
+
+    def __init__(self, network: Network, law: ContactLaw, comm: MPI.Comm = MPI.COMM_WORLD):
+        self.network, self.law, self.comm = network, law, comm
+        self.layout = Layout(comm, network.n_nodes, law.dofs_per_node)
+        lay = self.layout
+        tail, head = network.contacts.T
+        # contacts this rank computes forces of (its tail particles) ...
+        self.owned = np.flatnonzero(lay.owns(tail))
+        # ... and those touching its rows (for assembly)
+        self.touching = np.flatnonzero(lay.owns(tail) | lay.owns(head))
+        self.springs = spring_stiffness(law.kn, law.kt, law.rotations)
+        self.arm = network.arms(law.lever_arm)
+        self._b_touching = self.kinematics(self.touching)
+        self._b_owned = self._b_touching[np.searchsorted(self.touching, self.owned)]
+        self.matrix = self.assemble(element_matrices(self._b_touching, self.springs),
+                                    self.touching)
+        self._ghosts = None
+
+    # -- element algebra on a subset of contacts ---------------------------------------
+    def kinematics(self, contacts: np.ndarray) -> np.ndarray:
+        """B matrices (granfem.model.element.kinematic_matrix) of the given contacts."""
+        nw = self.network
+        return kinematic_matrix(nw.normal[contacts], nw.tangent[contacts], self.arm[contacts],
+                                self.law.rotations)
+
+    def affine_relative_displacement(self, alpha, contacts: np.ndarray) -> np.ndarray:
+        nw = self.network
+        return affine_relative_displacement(alpha, nw.branch[contacts], nw.normal[contacts],
+                                            nw.tangent[contacts], self.arm[contacts],
+                                            self.law.rotations)
+
+    def contact_dofs(self, contacts: np.ndarray) -> np.ndarray:
+        """Global DOFs [tail dofs, head dofs] of each contact, shape (len, 2d)."""
+        ends = self.network.contacts[contacts]
+        return np.concatenate([self.layout.node_dofs(ends[:, 0]),
+                               self.layout.node_dofs(ends[:, 1])], axis=1)
+
+    # -- assembly --------------------------------------------------------------------
+    def assemble(self, elements: np.ndarray, contacts: np.ndarray) -> PETSc.Mat:
+        """Sum element matrices (len(contacts), 2d, 2d) into a distributed AIJ matrix."""
+        lay = self.layout
+        dofs = self.contact_dofs(contacts)
+        rows = np.broadcast_to(dofs[:, :, None], elements.shape).ravel()
+        cols = np.broadcast_to(dofs[:, None, :], elements.shape).ravel()
+        mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
+        local = sp.csr_matrix((elements.ravel()[mine], (rows[mine] - lay.dof_start, cols[mine])),
+                              shape=(lay.n_local_dofs, lay.n_dofs))
+        local.sum_duplicates()
+        local.sort_indices()
+        mat = PETSc.Mat().createAIJ(size=((lay.n_local_dofs, lay.n_dofs),) * 2,
+                                    csr=(local.indptr.astype(PETSc.IntType),
+                                         local.indices.astype(PETSc.IntType), local.data),
+                                    comm=self.comm)
+        mat.assemble()
+        mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        return mat
+
+    def affine_load(self, alpha) -> PETSc.Vec:
+        """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
+        c = self.touching
+        force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
+                           self.affine_relative_displacement(alpha, c))
+        vec = self.layout.create_vec()
+        vec.setArray(self.layout.sum_rows(self.contact_dofs(c).ravel(), force.ravel()))
+        return vec
+
+    # -- contact quantities from a fluctuation field ------------------------------------
+    def gather_contact_dofs(self, field: PETSc.Vec) -> np.ndarray:
+        """Fluctuation DOFs W (Eq. 12) of every owned contact, shape (len(owned), 2d)."""
+        if self._ghosts is None:
+            dofs = self.contact_dofs(self.owned)
+            needed, inverse = np.unique(dofs, return_inverse=True)
+            index = PETSc.IS().createGeneral(needed.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
+            local = PETSc.Vec().createSeq(len(needed), comm=PETSc.COMM_SELF)
+            self._ghosts = (PETSc.Scatter().create(field, index, local, None), local,
+                            inverse.reshape(dofs.shape))
+        scatter, local, inverse = self._ghosts
+        scatter.scatter(field, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        return local.getArray(readonly=True)[inverse]
+
+    def relative_displacement(self, alpha, field: PETSc.Vec | None) -> np.ndarray:
+        """Delta = Delta^alpha + B W in contact coordinates for the owned contacts.
+
+        ``field`` None is the mean field (all fluctuations zero, Eq. 11)."""
+        delta = self.affine_relative_displacement(alpha, self.owned)
+        if field is not None:
+            delta = delta + np.einsum("mki,mi->mk", self._b_owned,
+                                      self.gather_contact_dofs(field))
+        return delta
+
+    def destroy(self):
+        self.matrix.destroy()
+        if self._ghosts is not None:
+            for obj in self._ghosts[:2]:
+                obj.destroy()
