@@ -326,8 +326,8 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
                 if fire[2] > 5.0:
                     fire[0] = min(fire[0] * 1.1, fire[3])
                     fire[1] *= 0.99
-            else:
-                fire[0] *= 0.5
+            elif pw < 0.0:
+                fire[0] = max(fire[0] * 0.5, 0.02 * fire[3])
                 fire[1] = fire[4]
                 fire[2] = 0.0
                 for i in range(n):

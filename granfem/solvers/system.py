@@ -94,9 +94,16 @@ class GlobalSystem:
         self.arm = network.arms(law.lever_arm)
         self._b_touching = self.kinematics(self.touching)
         self._b_owned = self._b_touching[np.searchsorted(self.touching, self.owned)]
-        self.matrix = self.assemble(element_matrices(self._b_touching, self.springs),
-                                    self.touching)
+        self._matrix = None
         self._ghosts = None
+
+    @property
+    def matrix(self) -> PETSc.Mat:
+        """The global stiffness matrix, assembled on first use (collective)."""
+        if self._matrix is None:
+            self._matrix = self.assemble(element_matrices(self._b_touching, self.springs),
+                                         self.touching)
+        return self._matrix
 
     # -- element algebra on a subset of contacts ---------------------------------------
     def kinematics(self, contacts: np.ndarray) -> np.ndarray:
@@ -171,7 +178,8 @@ class GlobalSystem:
         return delta
 
     def destroy(self):
-        self.matrix.destroy()
+        if self._matrix is not None:
+            self._matrix.destroy()
         if self._ghosts is not None:
             for obj in self._ghosts[:2]:
                 obj.destroy()

@@ -1,0 +1,78 @@
+"""Command line: ``python -m granfem [SCENE.toml] [--fresh] [-granfem_global_... PETSc options]``.
+
+PETSc options (any argument starting with a single '-' and not known here) go to
+petsc4py.init before PETSc is imported, so they override the scene's and the defaults."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "inputs" / "default.toml"
+
+EPILOG = """\
+scene format (TOML; every key optional except packing.file; unknown keys are errors):
+{scene}
+
+PETSc options (command line; they win over [solver] options and the defaults):
+  -granfem_global_ksp_type preonly           global solve KSP (default preonly)
+  -granfem_global_pc_type lu                 (default lu)
+  -granfem_global_pc_factor_mat_solver_type mumps   (default mumps; also superlu_dist,
+                                             umfpack, petsc; MUMPS null-pivot detection
+                                             counts the floppy modes of a mechanism)
+  e.g. -granfem_global_ksp_type cg -granfem_global_pc_type gamg -granfem_global_ksp_rtol 1e-12
+  A KSP that does not converge is an error. Other PETSc options (-log_view, ...) work too.
+
+outputs (in [output] dir): results.csv (one row per kt_over_kn, method, order, predictor,
+stiffness; K, G, Y in units of kn), results.json (the same with tensors, residuals and
+run metadata), scene.resolved.toml, and XDMF + HDF5 fields of each global solve.
+Run again with the same scene to resume after the last finished kt_over_kn (--fresh
+recomputes everything). Exit status is non-zero on any error.
+"""
+
+
+def parser() -> argparse.ArgumentParser:
+    from granfem import scene
+
+    p = argparse.ArgumentParser(
+        prog="python -m granfem",
+        description="Elastic moduli of a periodic 2D granular packing: the exact global solve, "
+                    "the uniform-strain prediction (Eq. 21) and the sub-assembly method "
+                    "(Kruyt, Agnolin, Luding & Rothenburg, JMPS).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG.format(scene=scene.describe()))
+    p.add_argument("scene", nargs="?", default=str(DEFAULT_SCENE),
+                   help=f"scene file (default: {DEFAULT_SCENE.relative_to(DEFAULT_SCENE.parents[1])})")
+    p.add_argument("--fresh", action="store_true",
+                   help="ignore results of a previous run in the output directory")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args, petsc_args = parser().parse_known_args(argv)
+    unknown = [a for a in petsc_args if a.startswith("--")]
+    if unknown:
+        parser().error(f"unrecognized arguments: {' '.join(unknown)}")
+    import petsc4py
+
+    petsc4py.init([sys.argv[0]] + petsc_args)
+    from mpi4py import MPI
+
+    from granfem import scene as scenes
+    from granfem.errors import InputError, SolverError
+    from granfem.study import run
+
+    comm = MPI.COMM_WORLD
+    try:
+        run(scenes.load(args.scene), comm=comm, fresh=args.fresh)
+    except (InputError, SolverError) as exc:
+        if comm.Get_rank() == 0:
+            print(f"granfem: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        if comm.Get_rank() == 0:
+            print("granfem: interrupted; finished kt_over_kn values are saved", file=sys.stderr)
+        return 130
+    return 0

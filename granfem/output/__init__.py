@@ -1,0 +1,1 @@
+"""Results on disk: the CSV/JSON tables and the XDMF fields. Written atomically."""

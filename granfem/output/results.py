@@ -1,0 +1,83 @@
+"""results.csv and results.json, written atomically (temporary file + rename).
+
+One record per (kt_over_kn, method, order, predictor, stiffness). The CSV holds the
+columns below; the JSON holds the same records with every extra field (stiffness tensor,
+residuals, diagnostics) and the run's metadata.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = ("kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
+           "wall_s", "residual_force", "residual_moment", "floppy_modes", "anisotropy")
+KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
+
+
+def atomic_write(path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a crash leaves either the old or the new file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def _plain(value):
+    """JSON-able copy: numpy arrays and scalars become lists and floats."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None if np.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def record_key(record: dict) -> tuple:
+    return tuple("" if record.get(k) is None else record.get(k) for k in KEY)
+
+
+def to_csv(records: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for rec in records:
+        writer.writerow({k: ("" if rec.get(k) is None else rec[k]) for k in COLUMNS})
+    return buf.getvalue()
+
+
+def write_results(out_dir, records: list[dict], metadata: dict) -> None:
+    """Write results.json first and results.csv second, each atomically."""
+    out_dir = Path(out_dir)
+    atomic_write(out_dir / "results.json",
+                 json.dumps(_plain({"metadata": metadata, "records": records}), indent=1))
+    atomic_write(out_dir / "results.csv", to_csv(records))
+
+
+def read_results(out_dir) -> dict | None:
+    """The previous run's results.json, or None if there is none (or it is unreadable)."""
+    path = Path(out_dir) / "results.json"
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None

@@ -1,0 +1,120 @@
+"""XDMF (+HDF5) files of particle fields for ParaView, via meshio.
+
+Each field set is two files, ``NAME_particles.xdmf`` and ``NAME_contacts.xdmf`` (meshio
+cannot read back a mixed vertex + line topology, so each file has one cell type):
+
+- particles: points (``vertex`` cells) with ``radius``, packing index ``particle`` and,
+  per loading L, the fluctuation displacement ``u_L`` (3 components, the third 0, so
+  ParaView can glyph it) and rotation ``omega_L``, plus any extra node arrays;
+- contacts: ``line`` cells with normal and tangential force ``fn_L``, ``ft_L``, on the
+  same points plus, for each contact that crosses the periodic boundary, the head's image
+  at X^p + l (flagged ``image = 1``, repeating the head's point data), so that such a
+  contact is drawn to the neighbour's image, not across the box.
+
+Under MPI the data are gathered on rank 0 (the explicit owner of the file), which writes
+the HDF5 file and the XML sidecar into a temporary folder and renames them into place.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from petsc4py import PETSc
+
+
+def gather_vec(vec: PETSc.Vec) -> np.ndarray | None:
+    """The whole Vec on rank 0 (None elsewhere)."""
+    scatter, full = PETSc.Scatter.toZero(vec)
+    scatter.scatter(vec, full, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+    values = full.getArray().copy() if vec.getComm().getRank() == 0 else None
+    scatter.destroy()
+    full.destroy()
+    return values
+
+
+def gather_rows(comm, local: np.ndarray, index: np.ndarray, total: int) -> np.ndarray | None:
+    """Rows ``local`` at global positions ``index`` from every rank, assembled on rank 0."""
+    parts = comm.gather((np.asarray(index), np.asarray(local)), root=0)
+    if comm.Get_rank() != 0:
+        return None
+    out = np.zeros((total,) + np.asarray(local).shape[1:])
+    for idx, values in parts:
+        out[idx] = values
+    return out
+
+
+def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
+                 node_arrays: dict | None = None) -> list[Path]:
+    """Write ``<path stem>_particles.xdmf`` and ``<path stem>_contacts.xdmf`` (+ .h5).
+
+    fields: loading -> fluctuation Vec; contact_forces: loading -> (n_owned_contacts, k)
+    contact-frame forces (f_n, f_t) of ``system.owned``; node_arrays: name -> array over
+    this rank's owned nodes (layout.node_start:node_end)."""
+    import meshio  # IO edge only
+
+    comm, lay, nw = system.comm, system.layout, system.network
+    path = Path(path)
+    paths = [path.with_name(f"{path.stem}_{part}.xdmf") for part in ("particles", "contacts")]
+    point_data, cell_data = {}, {}
+    for name, vec in fields.items():
+        full = gather_vec(vec)
+        if full is not None:
+            full = full.reshape(-1, lay.d)
+            u = np.zeros((nw.n_nodes, 3))
+            u[:, :2] = full[:, :2]
+            point_data[f"u_{name}"] = u
+            point_data[f"omega_{name}"] = full[:, 2] if lay.d == 3 else np.zeros(nw.n_nodes)
+    owned_nodes = np.arange(lay.node_start, lay.node_end)
+    for name, values in (node_arrays or {}).items():
+        full = gather_rows(comm, values, owned_nodes, nw.n_nodes)
+        if full is not None:
+            point_data[name] = full
+    forces = {}
+    for name, f in (contact_forces or {}).items():
+        full = gather_rows(comm, f, system.owned, nw.n_contacts)
+        if full is not None:
+            forces[name] = full
+    if comm.Get_rank() == 0:
+        tail, head = nw.contacts.T
+        head_point = nw.position[tail] + nw.branch
+        crosses = np.any(np.abs(head_point - nw.position[head]) > 1e-9 * nw.packing.box, axis=1)
+        image_of = head[crosses]
+        points = np.zeros((nw.n_nodes + len(image_of), 3))
+        points[: nw.n_nodes, :2] = nw.position
+        points[nw.n_nodes:, :2] = head_point[crosses]
+        line_head = head.copy()
+        line_head[crosses] = nw.n_nodes + np.arange(len(image_of))
+        source = np.concatenate([np.arange(nw.n_nodes), image_of])
+        point_data = {k: v[source] for k, v in point_data.items()}
+        point_data["radius"] = nw.radius[source]
+        point_data["particle"] = nw.particle[source].astype(np.float64)
+        point_data["image"] = (np.arange(len(source)) >= nw.n_nodes).astype(np.float64)
+        for name, f in forces.items():
+            cell_data[f"fn_{name}"] = [f[:, 0]]
+            cell_data[f"ft_{name}"] = [f[:, 1] if f.shape[1] > 1 else np.zeros(nw.n_contacts)]
+        real = {k: v[: nw.n_nodes] for k, v in point_data.items()}
+        _write_atomic(paths[0], meshio.Mesh(points[: nw.n_nodes],
+                                            [("vertex", np.arange(nw.n_nodes)[:, None])],
+                                            point_data=real))
+        _write_atomic(paths[1], meshio.Mesh(points, [("line", np.column_stack([tail, line_head]))],
+                                            point_data=point_data, cell_data=cell_data))
+    comm.Barrier()
+    return paths
+
+
+def _write_atomic(path: Path, mesh) -> None:
+    """meshio writes NAME.xdmf and NAME.h5 into a temporary folder; both are renamed in."""
+    import meshio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=".xdmf-"))
+    try:
+        meshio.write(tmp / path.name, mesh, file_format="xdmf")
+        os.replace(tmp / path.with_suffix(".h5").name, path.with_suffix(".h5"))
+        os.replace(tmp / path.name, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,210 @@
+"""Scenes: a TOML file that says what to model and what to compute.
+
+The schema below is the single source of truth: defaults, types, allowed values and the
+documentation printed by ``python -m granfem --help``. An unknown key or a value of the
+wrong type is an InputError naming the key. Relative paths are relative to the scene file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from granfem.errors import InputError
+
+METHODS = ("global", "mean_field", "mean_field_exact", "subassembly")
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: str              # "float", "int", "bool", "str", "path", "list[float]", ... "options"
+    default: object
+    doc: str
+    choices: tuple = ()
+    required: bool = False
+
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "packing": {
+        "file": Key("path", None, "packing file (.h5 or .npz, see README 'Packing files')"),
+        "filter": Key("bool", True, "apply the Section 4 filtering of unstable contacts"),
+        "tile": Key("list[int]", [1, 1], "tile the periodic packing kx x ky times"),
+    },
+    "contact": {
+        "kn": Key("float", 1.0, "normal contact stiffness k_n (moduli are reported / k_n)"),
+        "kt_over_kn": Key("list[float]", [0.5], "stiffness ratios k_t/k_n to compute, each >= 0"),
+        "lever_arm": Key("str", "radius", "lever arm of the tangential force: 'radius' (Eq. 14, "
+                         "the paper) or 'contact_point' (R^p |l|/(R^p+R^q))",
+                         choices=("radius", "contact_point")),
+    },
+    "analysis": {
+        "methods": Key("list[str]", ["global", "mean_field", "mean_field_exact"],
+                       "what to compute: global (exact), mean_field (Eq. 21), "
+                       "mean_field_exact (affine field over the actual contacts), "
+                       "subassembly (Section 3)", choices=METHODS),
+        "orders": Key("list[int]", [1, 2, 3, 4], "sub-assembly orders m (each >= 1)"),
+        "predictors": Key("list[str]", ["stress", "energy"], "sub-assembly predictors: "
+                          "stress (Eq. 2/19) and/or energy (Eqs. 5, 9)",
+                          choices=("stress", "energy")),
+        "stiffness": Key("list[str]", ["local"], "sub-assembly left-hand side: local (Eq. 16) "
+                         "and/or average (Eqs. 22-24)", choices=("local", "average")),
+        "singular": Key("str", "filter", "near-singular sub-assemblies: 'filter' (plain solve "
+                        "on the filtered network) or 'pinv' (Moore-Penrose, Section 5.4)",
+                        choices=("filter", "pinv")),
+        "pinv_rcond": Key("float", 1e-10, "pseudo-inverse cut-off relative to the largest "
+                          "singular value of each sub-assembly matrix"),
+        "pin_particle": Key("int", -1, "packing index of the particle whose translations are "
+                            "pinned in the global solve (-1: the first modelled particle)"),
+        "residual_tol": Key("float", 1e-8, "largest acceptable equilibrium residual (Section 4 "
+                            "measure) of the global solve; larger is reported with its cause"),
+    },
+    "solver": {
+        "options": Key("options", {}, "PETSc options for the global KSP, without the "
+                       "'granfem_global_' prefix, e.g. {ksp_type = 'cg', pc_type = 'gamg'}; "
+                       "the command line overrides them"),
+    },
+    "output": {
+        "dir": Key("path", "results", "output directory"),
+        "xdmf": Key("bool", True, "write XDMF + HDF5 fields of every global solve"),
+    },
+}
+
+
+def _check(src, name: str, key: Key, value):
+    kind = key.kind
+    if kind.startswith("list["):
+        if not isinstance(value, list):
+            raise InputError(src, name, f"a list of {kind[5:-1]}, got {value!r}")
+        inner = Key(kind[5:-1], None, key.doc, key.choices)
+        return [_check(src, f"{name}[{i}]", inner, v) for i, v in enumerate(value)]
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(src, name, f"a number, got {value!r}")
+        value = float(value)
+    elif kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(src, name, f"an integer, got {value!r}")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise InputError(src, name, f"true or false, got {value!r}")
+    elif kind in ("str", "path"):
+        if not isinstance(value, str):
+            raise InputError(src, name, f"a string, got {value!r}")
+    elif kind == "options":
+        if not isinstance(value, dict):
+            raise InputError(src, name, f"a table of PETSc options, got {value!r}")
+        for k, v in value.items():
+            if not isinstance(v, (str, int, float, bool)):
+                raise InputError(src, f"{name}.{k}", f"a string or number, got {v!r}")
+        return dict(value)
+    if key.choices and value not in key.choices:
+        raise InputError(src, name, f"one of {list(key.choices)}, got {value!r}")
+    return value
+
+
+def resolve(raw: dict, source="<scene>", base_dir: Path | None = None) -> dict:
+    """Validate a parsed scene and fill in every default; paths become absolute."""
+    base_dir = Path(base_dir or ".").resolve()
+    scene = {}
+    for section, value in raw.items():
+        if section not in SCHEMA:
+            raise InputError(source, section, f"a known section {sorted(SCHEMA)}")
+        if not isinstance(value, dict):
+            raise InputError(source, section, "a table")
+        for name in value:
+            if name not in SCHEMA[section]:
+                raise InputError(source, f"{section}.{name}",
+                                 f"a known key of [{section}]: {sorted(SCHEMA[section])}")
+    for section, keys in SCHEMA.items():
+        given = raw.get(section, {})
+        scene[section] = {}
+        for name, key in keys.items():
+            value = given[name] if name in given else key.default
+            if value is not None:
+                value = _check(source, f"{section}.{name}", key, value)
+                if key.kind == "path":
+                    value = str((base_dir / value).resolve())
+            scene[section][name] = value
+    _check_values(source, scene)
+    return scene
+
+
+def _check_values(src, scene):
+    if scene["packing"]["file"] is None:
+        raise InputError(src, "packing.file", "a packing file")
+    tile = scene["packing"]["tile"]
+    if len(tile) != 2 or min(tile) < 1:
+        raise InputError(src, "packing.tile", f"two integers >= 1, got {tile}")
+    if scene["contact"]["kn"] <= 0:
+        raise InputError(src, "contact.kn", f"> 0, got {scene['contact']['kn']}")
+    ratios = scene["contact"]["kt_over_kn"]
+    if not ratios or min(ratios) < 0:
+        raise InputError(src, "contact.kt_over_kn", f"a non-empty list of ratios >= 0, got {ratios}")
+    an = scene["analysis"]
+    if not an["methods"]:
+        raise InputError(src, "analysis.methods", f"at least one of {list(METHODS)}")
+    if "subassembly" in an["methods"]:
+        for name in ("orders", "predictors", "stiffness"):
+            if not an[name]:
+                raise InputError(src, f"analysis.{name}", "a non-empty list")
+        if min(an["orders"]) < 1:
+            raise InputError(src, "analysis.orders", f"orders >= 1, got {an['orders']}")
+    if not 0 < an["pinv_rcond"] < 1:
+        raise InputError(src, "analysis.pinv_rcond", f"in (0, 1), got {an['pinv_rcond']}")
+    if an["residual_tol"] <= 0:
+        raise InputError(src, "analysis.residual_tol", "> 0")
+
+
+def load(path) -> dict:
+    """Read, validate and resolve a scene file."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(path, "file", "an existing scene file (TOML)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, "file", f"valid TOML ({exc})") from None
+    return resolve(raw, source=path, base_dir=path.parent)
+
+
+def fingerprint(scene: dict) -> str:
+    """Hash of what determines the results (not the output settings): resume key."""
+    relevant = {k: v for k, v in scene.items() if k != "output"}
+    return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def to_toml(scene: dict) -> str:
+    """The resolved scene as TOML (re-runnable)."""
+    def fmt(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {fmt(x)}" for k, x in v.items()) + "}"
+        raise TypeError(v)
+
+    lines = ["# resolved scene: every key with the value used (defaults filled in)"]
+    for section, keys in scene.items():
+        lines.append(f"\n[{section}]")
+        lines += [f"{name} = {fmt(value)}" for name, value in keys.items() if value is not None]
+    return "\n".join(lines) + "\n"
+
+
+def describe() -> str:
+    """The scene format, for --help."""
+    out = []
+    for section, keys in SCHEMA.items():
+        out.append(f"  [{section}]")
+        for name, key in keys.items():
+            default = "(required)" if key.default is None and section == "packing" and name == "file" \
+                else json.dumps(key.default)
+            out.append(f"    {name} = {default}\n        {key.kind}: {key.doc}")
+    return "\n".join(out)
