@@ -69,8 +69,11 @@ def spring_stiffness(kn: float, kt: float, rotations: bool) -> np.ndarray:
 
 
 def element_matrices(b: np.ndarray, springs: np.ndarray) -> np.ndarray:
-    """Element matrices K = B^T S B (Eq. 14), shape (M, d, d)."""
-    return np.einsum("mki,k,mkj->mij", b, springs, b)
+    """Element matrices K = B^T S B (Eq. 14), shape (M, d, d), exactly symmetric."""
+    k = np.zeros((b.shape[0], b.shape[2], b.shape[2]))
+    for row, spring in enumerate(springs):
+        k += spring * (b[:, row, :, None] * b[:, row, None, :])
+    return k
 
 
 def average_element_matrix(kn: float, kt: float, mean_radius: float) -> np.ndarray:
