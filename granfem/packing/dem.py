@@ -245,8 +245,10 @@ SERVO_NONE, SERVO_PRESSURE, SERVO_RATE = 0, 1, 2
 @njit(cache=True)
 def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
          kn, kt, mu, zeta, dt_arr, nsteps, damp_mode, alpha, servo_mode, p_target, servo_gain,
-         edot_max, edot, fire, F, T, fn_out, ft_out, sig, check_every, stop_ratio, stop_p_tol):
-    """Advance up to ``nsteps``; returns (steps done, reason): 0 done, 1 rebuild, 2 converged.
+         edot_max, edot, fire, F, T, fn_out, ft_out, sig, check_every, stop_ratio, stop_p_tol,
+         stop_p_min):
+    """Advance up to ``nsteps``; returns (steps done, reason): 0 done, 1 rebuild, 2 converged,
+    3 pressure fell below ``stop_p_min`` (an unjammed state relaxing to zero stress).
 
     ``fire`` = [dt, alpha, n_positive, dt_max, alpha0] is updated in place (FIRE mode).
     Convergence (reason 2), tested every ``check_every`` steps: max resultant / mean fn <=
@@ -286,6 +288,10 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
         _wrap(x, box)
         _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, True,
                 F, T, fn_out, ft_out, sig)
+        pw = 0.0
+        if damp_mode == MODE_FIRE:  # FIRE power with the velocities before the kick
+            for i in range(n):
+                pw += F[i, 0] * v[i, 0] + F[i, 1] * v[i, 1] + T[i] * w[i]
         # velocities
         if damp_mode == MODE_LOCAL:
             for i in range(n):
@@ -308,11 +314,9 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
                 v[i, 1] += F[i, 1] / m[i] * dt
                 w[i] += T[i] / inertia[i] * dt
         if damp_mode == MODE_FIRE:
-            pw = 0.0
             vv = 0.0
             ff = 0.0
             for i in range(n):
-                pw += F[i, 0] * v[i, 0] + F[i, 1] * v[i, 1] + T[i] * w[i]
                 vv += v[i, 0] ** 2 + v[i, 1] ** 2 + (w[i] * r[i]) ** 2
                 ff += F[i, 0] ** 2 + F[i, 1] ** 2 + (T[i] / r[i]) ** 2
             if pw > 0.0:
@@ -355,6 +359,9 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
             if ok:
                 dt_arr[0] = dt
                 return step + 1, 2
+            if -(sig[0, 0] + sig[1, 1]) / 2.0 < stop_p_min:
+                dt_arr[0] = dt
+                return step + 1, 3
     dt_arr[0] = dt
     return nsteps, 0
 
@@ -384,6 +391,7 @@ class DEM:
         self.w = np.zeros(n) if w is None else np.array(w, dtype=np.float64)
         self.kn, self.kt, self.mu = float(kn), float(kt), float(mu)
         self.zeta = float(normal_damping)
+        self.dt_frac = float(dt_frac)
         self.dt0 = dt_frac * math.sqrt(self.m.min() / self.kn)
         self.dt = self.dt0
         self.skin = float(0.5 * self.r.mean() if skin is None else skin)
@@ -419,6 +427,16 @@ class DEM:
         self.box_build = self.box.copy()
         self.rebuilds += 1
 
+    def set_masses(self, uniform: bool, density: float = 1.0):
+        """Real masses (density pi r^2) or all equal to the mean (mass scaling for relaxation:
+        the static state does not depend on the masses, and a uniform mass allows a larger step).
+        The time step dt0 follows."""
+        m = density * np.pi * self.r ** 2
+        self.m = np.full_like(m, m.mean()) if uniform else m
+        self.inertia = 0.5 * self.m * self.r ** 2
+        self.dt0 = self.dt_frac * math.sqrt(self.m.min() / self.kn)
+        self.dt = self.dt0
+
     def update_forces(self, update_ut=False):
         """Recompute forces at the current state (no tangential increment by default)."""
         return _forces(self.x, self.v, self.w, self.r, self.m, self.box, self.edot, self.pi,
@@ -428,7 +446,7 @@ class DEM:
     # -- stepping --------------------------------------------------------------------------
     def run(self, nsteps, *, damping="local", alpha=0.7, servo=None, p_target=0.0,
             servo_gain=0.0, edot_max=0.0, edot=None, check_every=0, stop_ratio=0.0,
-            stop_p_tol=np.inf, fire_dt_max=None):
+            stop_p_tol=np.inf, stop_p_min=-np.inf, fire_dt_max=None):
         """Advance ``nsteps`` steps or until converged; returns (steps done, converged).
 
         damping: "none", "local" (Cundall, coefficient ``alpha``) or "fire".
@@ -457,15 +475,17 @@ class DEM:
                              self.rmax, self.kn, self.kt, self.mu, self.zeta, dt_arr,
                              nsteps - done, mode, alpha, smode, p_target, servo_gain,
                              edot_max, self.edot, fire, self.F, self.T, self.fn, self.ft,
-                             self.sig, check_every, stop_ratio, stop_p_tol)
+                             self.sig, check_every, stop_ratio, stop_p_tol, stop_p_min)
             done += k
             self.steps += k
             if reason == 1:
                 self._rebuild()
                 self.update_forces(update_ut=False)
-            elif reason == 2:
+            elif reason >= 2:
                 self.dt = dt_arr[0]
-                return done, True
+                self.stop_reason = "converged" if reason == 2 else "unjammed"
+                return done, reason == 2
+        self.stop_reason = "steps"
         self.dt = dt_arr[0]
         return done, False
 
