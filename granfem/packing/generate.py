@@ -45,11 +45,11 @@ from granfem.packing.io import Packing, read_packing, write_packing
 
 # Presets: the paper's three assemblies (pressures calibrated on 2,000-disk runs, see README).
 PRESETS = {
-    "G353": {"protocol": "frictional", "pressure": 1e-4, "mu": 1.0, "kt_ratio": 0.5,
+    "G353": {"protocol": "frictional", "pressure": 3e-4, "mu": 0.2, "kt_ratio": 0.5,
              "edot": 1e-3},
     "G408": {"protocol": "frictionless", "pressure": 2e-4, "mu": 0.0, "kt_ratio": 0.0,
              "edot": 2e-4},
-    "G429": {"protocol": "frictionless", "pressure": 3e-3, "mu": 0.0, "kt_ratio": 0.0,
+    "G429": {"protocol": "frictionless", "pressure": 3.6e-3, "mu": 0.0, "kt_ratio": 0.0,
              "edot": 2e-4},
 }
 
@@ -199,10 +199,7 @@ def _snapshot(dem: DEM) -> dict:
 def _restore(dem: DEM, snap: dict):
     for k in STATE_FIELDS:
         setattr(dem, k, snap[k].copy())
-    dem.fn = np.zeros(len(dem.pi))
-    dem.ft = np.zeros(len(dem.pi))
-    dem.disp = np.zeros_like(dem.x)
-    dem.box_build = dem.box.copy()
+    dem._rebuild()  # the saved list may be older than the saved positions: rebuild it
     dem.update_forces()
 
 
@@ -292,6 +289,7 @@ def _scale_to(dem: DEM, eta: float):
     s = math.sqrt(dem.packing_fraction() / eta)
     dem.box *= s
     dem.x *= s
+    dem._rebuild()
     dem.update_forces()
 
 
@@ -357,6 +355,14 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
                 lo = entry
         elif hi is None or eta <= hi["eta"]:
             hi = entry
+        if lo is not None and hi is not None and hi["eta"] - lo["eta"] < 1e-7 * hi["eta"]:
+            # friction makes P(eta) jump here: accept the static state nearest the target
+            best = min((e for e in (lo, hi) if e["pressure"] > 0),
+                       key=lambda e: abs(math.log(e["pressure"] / target)))
+            _restore(dem, best["snap"])
+            _relax(dem, p, prog, label=" (bracket collapsed)")
+            converged = dem.stop_reason == "converged"
+            break
         if lo is not None and hi is not None:
             pl = lo["pressure"]
             f = (target - pl) / (hi["pressure"] - pl)
