@@ -70,36 +70,44 @@ def moduli_record(ratio, method, moduli: Moduli, wall_s, **extra) -> dict:
             **moduli.as_dict(), "wall_s": wall_s, **extra}
 
 
-def clip_mechanism(moduli: Moduli, reference: Moduli) -> tuple[Moduli, bool]:
+def clip_mechanism(moduli: Moduli, reference: Moduli) -> Moduli:
     """Set moduli that are zero within round-off (a mechanism) to exactly zero."""
     k = 0.0 if abs(moduli.K) <= ZERO_MODULUS * abs(reference.K) else moduli.K
     g = 0.0 if abs(moduli.G) <= ZERO_MODULUS * abs(reference.G) else moduli.G
-    return Moduli(K=k, G=g), (k, g) != (moduli.K, moduli.G)
+    return Moduli(K=k, G=g)
 
 
 def residual_status(system, solution, tol, log, ratio) -> dict:
     """Compare the equilibrium residual with the tolerance and with its round-off floor.
 
-    The resultant on a particle is a sum of contact forces that each carry the mean-field
-    force; where the equilibrium forces are far smaller (k_t/k_n -> 0 below isostaticity)
-    double precision cannot resolve the resultant better than
-    eps * mean|f_n^alpha| / mean|f_n|, the floor reported here."""
+    A particle's resultant is a sum of contact terms k (Delta^alpha + B W) that cancel;
+    where the equilibrium forces are far smaller than those terms (k_t/k_n -> 0 below
+    isostaticity, where the fluctuations nearly cancel the mean field), double precision
+    cannot resolve the resultant better than about eps * (largest contact term) * (most
+    contacts on a particle), which relative to the mean normal force is the floor here."""
     status = {}
+    degree = np.bincount(system.network.contacts.ravel(), minlength=system.network.n_nodes).max()
+    b_abs = np.abs(system.kinematics(system.owned))
     for name, field in solution.fields.items():
         alpha = LOADINGS[name]
         fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
-        fa = contact_forces(system.springs, system.relative_displacement(alpha, None))[:, 0]
-        sums = system.comm.allreduce(np.array([np.abs(fn).sum(), np.abs(fa).sum()]), op=MPI.SUM)
-        floor = EPS * sums[1] / sums[0] if sums[0] > 0 else float("inf")
+        affine = np.abs(system.affine_relative_displacement(alpha, system.owned))
+        terms = affine + np.einsum("mki,mi->mk", b_abs,
+                                   np.abs(system.gather_contact_dofs(field)))
+        largest = float(np.max(terms @ system.springs, initial=0.0))
+        largest = system.comm.allreduce(largest, op=MPI.MAX)
+        sums = system.comm.allreduce(np.array([np.abs(fn).sum(), len(fn)]), op=MPI.SUM)
+        mean_fn = sums[0] / max(sums[1], 1)
+        floor = EPS * degree * largest / mean_fn if mean_fn > 0 else float("inf")
         worst = max(solution.residual_force[name], solution.residual_moment[name])
         if worst <= tol:
             state = "ok"
-        elif worst <= 1e3 * floor:
+        elif worst <= 10 * floor:
             state = "round-off limited"
             log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
-                     f"{tol:g}, at the double-precision floor: the mean-field contact forces "
-                     f"are {sums[1] / sums[0]:.2e} times the equilibrium ones "
-                     f"(floor eps * ratio = {floor:.2e})")
+                     f"{tol:g}, at the double-precision floor {floor:.2e}: the contact terms "
+                     f"that cancel in a resultant are up to {largest / mean_fn:.2e} times the "
+                     f"mean normal force")
         else:
             state = "above tolerance"
             log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
@@ -142,16 +150,21 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
         response = evaluate(system, solution.fields)
         wall = setup_s + time.perf_counter() - t0
         exact = solution.fields
-        status = residual_status(system, solution, an["residual_tol"], log, ratio)
         if solution.floppy_modes:
             log.warn(f"kt/kn = {ratio:g}: the network is a mechanism: {solution.floppy_modes} "
                      f"floppy modes (MUMPS null pivots of the pinned global matrix)")
-        timings = {"network_s": setup_s, "assembly_s": assembly_s, **solution.timings}
+        moduli = {}
         for predictor, m in (("stress", response.stress_based), ("energy", response.energy_based)):
-            m, clipped = clip_mechanism(m, reference)
-            if clipped:
-                log.warn(f"kt/kn = {ratio:g}: {predictor}-based moduli zero within round-off "
-                         f"(mechanism): reported as 0")
+            moduli[predictor] = clip_mechanism(m, reference)
+        if moduli["stress"] == Moduli(0.0, 0.0):
+            # no stiffness at all: the forces vanish and a residual relative to them is void
+            log.warn(f"kt/kn = {ratio:g}: moduli zero within round-off (a mechanism that "
+                     f"accommodates every strain): reported as 0")
+            status = {name: {"state": "mechanism"} for name in solution.fields}
+        else:
+            status = residual_status(system, solution, an["residual_tol"], log, ratio)
+        timings = {"network_s": setup_s, "assembly_s": assembly_s, **solution.timings}
+        for predictor, m in moduli.items():
             records.append(moduli_record(
                 ratio, "global", Moduli(m.K / kn, m.G / kn), wall, predictor=predictor,
                 residual_force=max(solution.residual_force.values()),
@@ -260,5 +273,6 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
         meta = metadata(scene, network, comm, log)
         if comm.Get_rank() == 0:
             write_results(out_dir, records, meta)
+        comm.Barrier()  # every rank returns only once the files are on disk
     log(f"results in {out_dir}")
     return records

@@ -26,6 +26,7 @@ def atomic_write(path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(tmp, 0o644)  # mkstemp makes 0600; results and packings are for sharing
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)

@@ -218,6 +218,7 @@ def write_packing(path, packing: Packing) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
+    os.chmod(tmp, 0o644)  # mkstemp makes 0600; results and packings are for sharing
     try:
         with h5py.File(tmp, "w") as h5:
             for name in REQUIRED:
