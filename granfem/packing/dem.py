@@ -502,6 +502,10 @@ class DEM:
         """(max |F_i| / mean fn, max |T_i|/r_i / mean fn, mean fn) at the current forces."""
         return _residual(self.F, self.T, self.r, self.fn)
 
+    def n_contacts_now(self) -> int:
+        """Contacts carrying a force at the last force evaluation."""
+        return int(np.sum(self.fn > 0))
+
     def packing_fraction(self) -> float:
         return float(np.pi * np.sum(self.r ** 2) / (self.box[0] * self.box[1]))
 

@@ -144,7 +144,8 @@ def _rsa(r, L, seed):
 
 
 def initial_gas(p: dict):
-    """(x, r, box) of the dilute gas: RSA at packing fraction eta0, larger disks first."""
+    """(x, r, box) of the dilute gas: RSA at packing fraction eta0 (larger disks placed first),
+    disks then numbered along rows of the box."""
     r = lognormal_radii(p["n"], p["mean_diameter"], p["cv"], p["seed"])
     order = np.argsort(-r, kind="stable")
     L = math.sqrt(np.pi * np.sum(r ** 2) / p["eta0"])
@@ -152,9 +153,13 @@ def initial_gas(p: dict):
     if placed < len(r):
         raise RuntimeError(f"random sequential addition placed only {placed} of {len(r)} disks "
                            f"at eta0 = {p['eta0']}; use a smaller eta0")
-    x = np.empty_like(x_sorted)
-    x[order] = x_sorted
-    return x, r, np.array([L, L])
+    # number the disks along rows of cells (2 mean diameters high, boustrophedon) so that
+    # neighbours are close in memory: the force loop then runs from cache
+    h = 2.0 * p["mean_diameter"]
+    row = np.floor(x_sorted[:, 1] / h).astype(np.int64)
+    col = np.where(row % 2 == 0, x_sorted[:, 0], L - x_sorted[:, 0])
+    spatial = np.lexsort((col, row))
+    return x_sorted[spatial].copy(), np.ascontiguousarray(r[order][spatial]), np.array([L, L])
 
 
 # ---------------------------------------------------------------------------------------------

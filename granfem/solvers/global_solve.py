@@ -8,8 +8,9 @@ iterative, and costs nothing; the solution is then shifted to zero mean translat
 (Eq. 10: fluctuations average to zero), which changes no relative displacement. Which
 particle is pinned does not change the moduli (tested).
 
-The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + LU by MUMPS
-with null-pivot detection (ICNTL(24) = 1), one factorisation for all loadings. Anything
+The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + Cholesky
+(LDL^T; the pinned matrix is symmetric positive (semi-)definite) by MUMPS with null-pivot
+detection (ICNTL(24) = 1), one factorisation for all loadings. Anything
 can be overridden on the command line or in the scene, e.g.
 ``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP that does not
 converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) count the
@@ -30,7 +31,7 @@ from granfem.moduli import LOADINGS, contact_forces
 from granfem.solvers.system import GlobalSystem
 
 PREFIX = "granfem_global_"
-DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
 
 
 @dataclass
@@ -63,6 +64,9 @@ def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
             db[name] = str(value)
             added.append(name)
     ksp.setFromOptions()
+    factor_key = PREFIX + "pc_factor_mat_solver_type"
+    if pc.getType() in ("lu", "cholesky") and not db.hasName(factor_key):
+        pc.setFactorSolverType(DEFAULTS["pc_factor_mat_solver_type"])  # survive a new pc_type
     for name in added:
         db.delValue(name)
     resolved = {"ksp_type": ksp.getType(), "pc_type": pc.getType()}

@@ -1,0 +1,115 @@
+"""Benchmark of the global solve: assembly, MUMPS factorisation and both solves (K and G
+loadings), beside a bare MUMPS factorisation of the same pinned matrix.
+
+    mpiexec -n 2 .venv/bin/python scripts/bench_global.py [--packing FILE] [--sizes 10000 50000]
+            [--kt 0.5] [--repeat 3] [--json out.json]
+
+N is scaled by tiling the packing k x k (its exact moduli do not change; the moduli are
+printed as a check). Times are the best of --repeat runs, wall clock, on all ranks
+(max over ranks). Run it once with -n 1 and once with -n 2 for the rank comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import petsc4py
+
+petsc4py.init(sys.argv[:1])
+from mpi4py import MPI  # noqa: E402
+from petsc4py import PETSc  # noqa: E402
+
+from granfem.model.network import build_network  # noqa: E402
+from granfem.moduli import LOADINGS, evaluate  # noqa: E402
+from granfem.packing.io import read_packing  # noqa: E402
+from granfem.packing.lattice import perturbed_lattice  # noqa: E402
+from granfem.packing.tiling import tile  # noqa: E402
+from granfem.solvers.global_solve import GlobalSolver  # noqa: E402
+from granfem.solvers.system import ContactLaw, GlobalSystem  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def wall(comm, fn):
+    comm.Barrier()
+    t0 = time.perf_counter()
+    out = fn()
+    comm.Barrier()
+    return comm.allreduce(time.perf_counter() - t0, op=MPI.MAX), out
+
+
+def bare_factorisation(matrix):
+    """MUMPS LU of the same matrix through a plain KSP: the floor for our factorisation."""
+    ksp = PETSc.KSP().create(comm=matrix.getComm())
+    ksp.setOperators(matrix)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("lu")
+    pc.setFactorSolverType("mumps")
+    ksp.setUp()
+    ksp.destroy()
+
+
+def one(base, k, kt, comm):
+    packing = tile(base, k, k) if k > 1 else base
+    t_network, network = wall(comm, lambda: build_network(packing))
+    law = ContactLaw(1.0, kt)
+    t_assembly, system = wall(comm, lambda: GlobalSystem(network, law, comm))
+    t_matrix, _ = wall(comm, lambda: system.matrix)
+    t_assembly += t_matrix
+    t_factor, solver = wall(comm, lambda: GlobalSolver(system))
+    t_solves, fields = wall(comm, lambda: {n: solver.solve(LOADINGS[n])[0] for n in ("K", "G")})
+    t_bare, _ = wall(comm, lambda: bare_factorisation(solver.matrix))
+    response = evaluate(system, fields)
+    row = {"N": network.n_nodes, "dofs": system.layout.n_dofs, "ranks": comm.Get_size(),
+           "network_s": t_network, "assembly_s": t_assembly, "factor_s": t_factor,
+           "solves_s": t_solves, "total_s": t_assembly + t_factor + t_solves,
+           "bare_mumps_factor_s": t_bare, "K": response.stress_based.K,
+           "G": response.stress_based.G}
+    row["total_over_bare"] = row["total_s"] / t_bare
+    for vec in fields.values():
+        vec.destroy()
+    solver.destroy()
+    system.destroy()
+    return row
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    default = ROOT / "inputs" / "packing_G408_N2000.h5"
+    parser.add_argument("--packing", default=str(default) if default.exists() else None)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[10000, 50000, 200000])
+    parser.add_argument("--kt", type=float, default=0.5)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    comm = MPI.COMM_WORLD
+    base = read_packing(args.packing) if args.packing else perturbed_lattice(40, 50, seed=1)
+    rows = []
+    PETSc.Sys.Print(f"base packing: {args.packing or 'perturbed lattice 40x50'} "
+                    f"({base.n_particles} disks), kt/kn = {args.kt}, {comm.Get_size()} rank(s)")
+    PETSc.Sys.Print(f"{'N':>8} {'dofs':>8} {'network':>8} {'assembly':>9} {'factor':>8} "
+                    f"{'solves':>8} {'total':>8} {'bare':>8} {'tot/bare':>8}  K/kn, G/kn")
+    for size in args.sizes:
+        k = max(1, round((size / base.n_particles) ** 0.5))
+        best = None
+        for _ in range(args.repeat):
+            row = one(base, k, args.kt, comm)
+            best = row if best is None or row["total_s"] < best["total_s"] else best
+        rows.append(best)
+        PETSc.Sys.Print(f"{best['N']:>8} {best['dofs']:>8} {best['network_s']:>8.3f} "
+                        f"{best['assembly_s']:>9.3f} {best['factor_s']:>8.3f} "
+                        f"{best['solves_s']:>8.3f} {best['total_s']:>8.3f} "
+                        f"{best['bare_mumps_factor_s']:>8.3f} {best['total_over_bare']:>8.2f}  "
+                        f"{best['K']:.6f}, {best['G']:.6f}")
+    if args.json and comm.Get_rank() == 0:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
