@@ -106,7 +106,7 @@ def run(args):
                    "patches": pred.diagnostics["patches"]}
             rows.append(row)
             say(f"  m={order} N_avg={row['N_avg']:.1f} wall {pred.wall_s:.3f} s "
-                f"(sets {row['timing']['index_sets_s']:.3f}, extract "
+                f"(cpu {row['timing']['cpu_s']:.3f}; sets {row['timing']['index_sets_s']:.3f}, extract "
                 f"{row['timing']['extraction_s']:.3f}, solve {row['timing']['solve_s']:.3f}) "
                 f"err stress K {row['err_K_stress']:.2%} G {row['err_G_stress']:.2%} | "
                 f"energy K {row['err_K_energy']:.2%} G {row['err_G_energy']:.2%}")
@@ -146,8 +146,9 @@ def growth(args):
     warm_up()
     say(f"# growth with N: {args.packing}, kt/kn = {args.kt[0]}, order {args.order}, "
         f"ranks = {COMM.Get_size()}")
-    say("| tile | disks | nodes | subassembly wall s | per 1000 nodes | global wall s |")
-    say("|---|---|---|---|---|---|")
+    say("| tile | disks | nodes | subassembly wall s | cpu s (max rank) | wall s per 1000 nodes "
+        "| global wall s |")
+    say("|---|---|---|---|---|---|---|")
     for k in args.tiles:
         network, n_disks = network_of(args.packing, k)
         system = GlobalSystem(network, ContactLaw(1.0, args.kt[0]), COMM)
@@ -155,6 +156,7 @@ def growth(args):
         COMM.Barrier()
         pred = predict(system, args.order, diagnostics=False)
         say(f"| {k} | {n_disks} | {network.n_nodes} | {pred.wall_s:.3f} | "
+            f"{pred.diagnostics['timing']['cpu_s']:.3f} | "
             f"{1000 * pred.wall_s / network.n_nodes:.4f} | {g_wall:.3f} |")
         system.destroy()
 

@@ -320,6 +320,28 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
 
     The fields are the paper's {u*, w*}: each particle's value from its own sub-assembly,
     not shifted (a uniform translation changes no relative displacement).
+
+    ``diagnostics`` (JSON-serialisable, identical on every rank):
+    ``N_avg`` (Fig. 5) and ``N`` / ``N_outer`` min/mean/max over all particles;
+    ``patches``: how many were solved by Cholesky, by the pseudo-inverse (``pinv``), fell
+    back to it (``fallback_pinv``: not positive definite under ``"filter"``), were
+    ``floating`` (no outer particle), and the number of eigenvalues discarded;
+    ``fluctuation[loading]``: rms |u*|, R-bar rms |w*|, the translation and rotation shares
+    of rms^2 (u*) + R-bar^2 rms^2 (w*), and the mean translation;
+    ``deviation[loading]`` (when ``exact`` is given): relative rms, mean and max over the
+    particles of |u* - <u*> - u| (the mean translation <u*> removed: it is immaterial)
+    and of |w* - w|;
+    ``condition`` (when ``diagnostics``): quantiles, a log10 histogram and the count above
+    1e8 of lambda_max/lambda_min of the held patches (floating ones are singular by
+    construction and left out), ``worst`` the worst patch (centre node, N, lambda's);
+    ``timing``: index_sets_s, extraction_s, solve_s, cpu_s, wall_s (max over ranks),
+    diagnostics_s and system_matrix_s (lazy assembly of the global matrix, if it happened
+    here: not part of wall_s).
+
+    ``point_data`` (over the owned nodes): ``N_inner``; ``condition`` (patch of which the
+    node is the centre); ``deviation_u_<L>``, ``deviation_w_<L>``; ``worst_mode`` (n, d):
+    the eigenvector of the smallest eigenvalue of the worst patch on its inner nodes, zero
+    elsewhere.
     """
     if stiffness not in STIFFNESS:
         raise ValueError(f"stiffness must be one of {STIFFNESS}, got {stiffness!r}")
@@ -337,7 +359,7 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
     t = time.perf_counter()
     system.matrix
     system_matrix_s = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
 
     # index sets: the hop sets of the owned nodes and their union
     t = time.perf_counter()
@@ -377,6 +399,9 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
         fields[name] = vec
     timing["solve_s"] = time.perf_counter() - t
     local_wall = time.perf_counter() - t_start
+    # CPU time of this process: what the work costs when a core is free (the wall time
+    # of a rank that shares its core with other jobs is longer)
+    timing["cpu_s"] = time.process_time() - cpu_start
     wall = comm.allreduce(local_wall, op=MPI.MAX)
     timing = {key: comm.allreduce(value, op=MPI.MAX) for key, value in timing.items()}
 
