@@ -8,7 +8,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$here/.venv"
 petsc_dir=/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
 debs=(python3-petsc4py python3-petsc4py-real python3-mpi4py python3-scipy
-      python3-numpy python3-venv openmpi-bin libopenmpi-dev)
+      python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib)
 
 missing=()
 for p in "${debs[@]}"; do

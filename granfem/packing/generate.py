@@ -57,7 +57,7 @@ DEFAULTS = {
     "n": 2000, "cv": 0.25, "mean_diameter": 1.0, "seed": 1, "protocol": "frictionless",
     "pressure": 1e-4, "mu": 0.0, "kt_ratio": 0.0, "kn": 1.0, "edot": 1e-3, "eta0": 0.4,
     "alpha": 0.7, "tol": 1e-6, "p_tol": 0.05, "dt_frac": 0.15, "fire_dt_max": 3.0,
-    "max_relax_steps": 400000, "max_iterations": 40,
+    "max_relax_steps": 400000, "max_iterations": 40, "coarse_tol": 1e-3,
 }
 
 
@@ -270,8 +270,9 @@ def _compress(dem: DEM, p, progress):
             raise RuntimeError("compression reached eta 0.95 without the target pressure")
 
 
-def _relax(dem: DEM, p, progress, label=""):
+def _relax(dem: DEM, p, progress, label="", tol=None):
     """Relax at fixed box to static equilibrium (FIRE, uniform masses); returns steps used."""
+    tol = p["tol"] if tol is None else tol
     dem.set_masses(uniform=True)
     dem.v[:] = 0.0
     dem.w[:] = 0.0
@@ -281,7 +282,7 @@ def _relax(dem: DEM, p, progress, label=""):
     while dem.steps - s0 < budget:
         _, ok = dem.run(min(5000, budget - (dem.steps - s0)), damping="fire",
                         fire_dt_max=p["fire_dt_max"] * dem.dt0, check_every=50,
-                        stop_ratio=p["tol"], stop_p_min=1e-3 * p["pressure"])
+                        stop_ratio=tol, stop_p_min=1e-3 * p["pressure"])
         res = dem.residual()
         progress(f"relax{label}: steps {dem.steps - s0} eta {dem.packing_fraction():.5f} "
                  f"P {dem.pressure:.3e} residual {res[0]:.1e}")
@@ -346,15 +347,25 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
         stage = "relax"
         ckpt(stage)
     converged = False
+    # the search for the target pressure relaxes to a coarse tolerance; the state found is
+    # then relaxed to the final one (and the search goes on if its pressure has moved away)
+    coarse = max(p["tol"], p["coarse_tol"])
+    fine = False
     for it in range(len(history), p["max_iterations"]):
-        nsteps = _relax(dem, p, prog, label=f" {it}")
+        tol_now = p["tol"] if fine else coarse
+        nsteps = _relax(dem, p, prog, label=f" {it}", tol=tol_now)
         eta, P = dem.packing_fraction(), max(dem.pressure, 0.0)
         ok_static = dem.stop_reason == "converged"
-        history.append({"eta": eta, "pressure": P, "steps": nsteps, "static": ok_static})
+        history.append({"eta": eta, "pressure": P, "steps": nsteps, "static": ok_static,
+                        "tol": tol_now})
         entry = {"eta": eta, "pressure": P, "snap": _snapshot(dem)}
         if ok_static and abs(P / target - 1.0) <= ptol:
-            converged = True
-            break
+            if tol_now <= p["tol"]:
+                converged = True
+                break
+            fine = True  # relax this state further, in place
+            continue
+        fine = False
         if P < target:
             if lo is None or eta >= lo["eta"]:
                 lo = entry
