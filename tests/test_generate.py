@@ -1,0 +1,135 @@
+"""Generation protocols, statistics of the shipped packings, the Section 4 filtering on
+hand-made networks, checkpoints and the parameter cache."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granfem.packing.filtering import filter_contacts
+from granfem.packing.generate import (contact_distribution, contact_forces, generate,
+                                      generate_cached, packing_statistics, params_key)
+from granfem.packing.io import read_packing
+
+INPUTS = Path(__file__).resolve().parents[1] / "inputs"
+PAPER = {"G353": 3.53, "G408": 4.08, "G429": 4.29}
+
+
+def core(k=5):
+    """A complete graph on k particles: every particle has k - 1 >= 4 contacts."""
+    return [(i, j) for i in range(k) for j in range(i + 1, k)]
+
+
+def test_filter_chain_of_two_contact_particles():
+    # core 0..4, chain 0 - 5 - 6 - 1 (Fig. 4 left): 5 and 6 have two contacts each
+    contacts = np.array(core() + [(0, 5), (5, 6), (6, 1)])
+    fr = filter_contacts(7, contacts)
+    assert fr.keep.tolist() == [True] * 10 + [False] * 3
+    assert fr.removed_contacts == {"min_two_contacts": 0, "no_two_contact_chains": 3,
+                                   "three_contact_stability": 0}
+    assert fr.active.tolist() == [True] * 5 + [False] * 2
+
+
+def test_filter_fig4_right():
+    # red particle 5 with three contacts: to core particle 0 and to green 6, 7, each of which
+    # has one more contact with the core -> 5 loses its contacts, then 6 and 7 have one each
+    contacts = np.array(core() + [(5, 0), (5, 6), (5, 7), (6, 1), (7, 2)])
+    fr = filter_contacts(8, contacts)
+    assert fr.keep.tolist() == [True] * 10 + [False] * 5
+    assert fr.removed_contacts["three_contact_stability"] == 3
+    assert fr.removed_contacts["min_two_contacts"] == 2
+    assert fr.removed_contacts["no_two_contact_chains"] == 0
+    assert fr.active.sum() == 5
+
+
+def test_filter_three_contact_particle_with_one_two_contact_neighbour_is_kept():
+    # as above but green 7 has two core contacts (three in all): only one two-contact neighbour
+    contacts = np.array(core() + [(5, 0), (5, 6), (5, 7), (6, 1), (7, 2), (7, 3)])
+    fr = filter_contacts(8, contacts)
+    assert fr.keep.all()
+
+
+def test_filter_dangling_branch_cascades():
+    # 0..4 core, branch 0 - 5 - 6: 6 has one contact; once removed 5 has one
+    contacts = np.array(core() + [(0, 5), (5, 6)])
+    fr = filter_contacts(7, contacts)
+    assert fr.removed_contacts["min_two_contacts"] == 2
+    assert fr.keep.sum() == 10
+    assert fr.rattlers == 0 and fr.active.sum() == 5
+
+
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_shipped_small_packing_statistics(name):
+    packing = read_packing(INPUTS / f"packing_{name}_N2000.h5")
+    stats = packing_statistics(packing)
+    assert stats["N"] == 2000
+    assert abs(stats["gamma"] - PAPER[name]) <= 0.03
+    assert abs(packing.attrs["stat_gamma"] - stats["gamma"]) <= 1e-12
+    # static equilibrium, checked independently from the stored forces
+    F, T, sigma = contact_forces(packing)
+    mean_fn = packing.extra["fn"].mean()
+    assert np.linalg.norm(F, axis=1).max() <= 1e-6 * mean_fn
+    assert (np.abs(T) / packing.r).max() <= 1e-6 * mean_fn
+    assert np.all(packing.extra["fn"] > 0)
+    mu = packing.attrs["params"]["mu"]
+    assert np.all(np.abs(packing.extra["ft"]) <= mu * packing.extra["fn"] * (1 + 1e-12))
+    # the stored contacts are the geometric ones: every pair overlaps
+    p, q = packing.contacts.T
+    assert np.all(np.linalg.norm(packing.branch(), axis=1) < packing.r[p] + packing.r[q])
+    # isotropic stress and fabric
+    assert stats["stress_deviator_over_p"] <= 0.05
+    assert stats["fabric_anisotropy"] <= 0.1
+    theta, E = contact_distribution(packing)
+    assert len(E) == 360 and abs(E.sum() * (2 * np.pi / 360) - 1) < 1e-12
+
+
+def test_small_generation_statistics(tmp_path):
+    packing = generate({"preset": "G408", "n": 400, "seed": 7}, progress=False)
+    a = packing.attrs
+    assert a["stat_N"] == 400
+    assert 3.95 <= a["stat_gamma"] <= 4.25  # 400 disks: wider than the 2,000-disk +-0.03
+    assert a["stat_residual"] <= 1e-6
+    assert abs(a["stat_pressure"] / 2e-4 - 1) <= 0.05
+    assert 0.80 <= a["stat_eta"] <= 0.87
+
+
+def test_frictional_generation_is_static_and_loose():
+    packing = generate({"preset": "G353", "n": 400, "seed": 2}, progress=False)
+    a = packing.attrs
+    assert a["stat_residual"] <= 1e-6
+    assert 3.3 <= a["stat_gamma"] <= 3.8
+    assert a["stat_eta"] < 0.83
+    assert a["stat_sliding_fraction"] < 0.1
+    # reproducible: same seed, same packing
+    again = generate({"preset": "G353", "n": 400, "seed": 2}, progress=False)
+    assert np.array_equal(again.x, packing.x) and np.array_equal(again.contacts, packing.contacts)
+
+
+def test_checkpoint_resume(tmp_path):
+    ckpt = tmp_path / "run.ckpt.npz"
+    seen = []
+
+    def interrupt(text, force=False):
+        seen.append(text)
+        if text.startswith("relax 2"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        generate({"preset": "G429", "n": 300, "seed": 3}, progress=interrupt, checkpoint=ckpt)
+    assert ckpt.exists()
+    resumed = []
+    packing = generate({"preset": "G429", "n": 300, "seed": 3},
+                       progress=lambda t, force=False: resumed.append(t), checkpoint=ckpt)
+    assert resumed[0].startswith("resumed")
+    assert not ckpt.exists()
+    assert packing.attrs["stat_residual"] <= 1e-6
+
+
+def test_generate_cached(tmp_path):
+    params = {"preset": "G429", "n": 200, "seed": 5}
+    path = generate_cached(params, tmp_path, progress=False)
+    assert path.exists() and params_key(params) in path.name
+    mtime = path.stat().st_mtime_ns
+    assert generate_cached(params, tmp_path, progress=False) == path
+    assert path.stat().st_mtime_ns == mtime
+    assert params_key(dict(params, seed=6)) != params_key(params)
