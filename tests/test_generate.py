@@ -58,11 +58,11 @@ def test_filter_dangling_branch_cascades():
     assert fr.rattlers == 0 and fr.active.sum() == 5
 
 
-@pytest.mark.parametrize("name", sorted(PAPER))
-def test_shipped_small_packing_statistics(name):
-    packing = read_packing(INPUTS / f"packing_{name}_N2000.h5")
+def check_shipped(path, n):
+    packing = read_packing(path)
+    name = path.name.split("_")[1]
     stats = packing_statistics(packing)
-    assert stats["N"] == 2000
+    assert stats["N"] == n
     assert abs(stats["gamma"] - PAPER[name]) <= 0.03
     assert abs(packing.attrs["stat_gamma"] - stats["gamma"]) <= 1e-12
     # static equilibrium, checked independently from the stored forces
@@ -81,6 +81,23 @@ def test_shipped_small_packing_statistics(name):
     assert stats["fabric_anisotropy"] <= 0.1
     theta, E = contact_distribution(packing)
     assert len(E) == 360 and abs(E.sum() * (2 * np.pi / 360) - 1) < 1e-12
+    if "filter_keep" in packing.extra:
+        keep = filter_contacts(packing.n_particles, packing.contacts).keep
+        assert np.array_equal(packing.extra["filter_keep"], keep)
+
+
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_shipped_small_packing_statistics(name):
+    check_shipped(INPUTS / f"packing_{name}_N2000.h5", 2000)
+
+
+@pytest.mark.paper
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_shipped_paper_scale_packing_statistics(name):
+    path = INPUTS / f"packing_{name}_N50000.h5"
+    if not path.exists():
+        pytest.skip(f"{path.name} not shipped")
+    check_shipped(path, 50000)
 
 
 def test_small_generation_statistics(tmp_path):

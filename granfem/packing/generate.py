@@ -18,7 +18,8 @@ Protocol (both kinds), in units of the mean diameter (1), kn (1) and density (1)
 
 Contacts are never deleted: the file holds every geometric contact (overlap > 0) of the final
 state with its forces ``fn`` (> 0, repulsive) and ``ft`` (tangential component of the force
-on p along t = (-n_2, n_1)). Statistics (after rattler removal and the Section 4 filtering of
+on p along t = (-n_2, n_1)), and ``filter_keep`` (M,) bool, the Section 4 filter's mask
+(informative: the model applies the filter itself). Statistics (after rattler removal and the Section 4 filtering of
 :func:`granfem.packing.filtering.filter_contacts`) are stored as attributes.
 
 Command line: ``python -m granfem.packing.generate --preset G353 --n 2000 -o out.h5``.
@@ -424,6 +425,7 @@ def to_packing(dem: DEM, p: dict, elapsed=0.0, history=()) -> Packing:
     packing = Packing(dem.box.copy(), dem.x.copy(), dem.r.copy(), contacts, shift,
                       extra={"fn": fn, "ft": ft}, attrs=attrs, source="<generate>")
     packing.validate()
+    packing.extra["filter_keep"] = filter_contacts(len(dem.r), contacts).keep
     stats = packing_statistics(packing)
     stats["residual"] = float(max(res_f, res_t))
     stats["residual_force"] = float(res_f)
