@@ -119,7 +119,11 @@ def run(args):
     if COMM.Get_rank() == 0:
         out.mkdir(parents=True, exist_ok=True)
         name = out / f"subassembly_{Path(args.packing).stem}_t{args.tile}_np{COMM.Get_size()}{args.tag}.json"
-        meta = {"packing": args.packing, "tile": args.tile, "disks": n_disks,
+        import hashlib
+
+        meta = {"packing": args.packing,
+                "packing_md5": hashlib.md5(Path(args.packing).read_bytes()).hexdigest(),
+                "tile": args.tile, "disks": n_disks,
                 "nodes": network.n_nodes, "coordination": network.coordination,
                 "ranks": COMM.Get_size(), "stiffness": args.stiffness,
                 "singular": args.singular, "host": platform.node(),
@@ -186,9 +190,9 @@ def plot(args):
                     ax.axvline(glob[0]["wall_s"], color=line.get_color(), lw=0.6, ls=":")
     for ax, pred in zip(axes, ("stress", "energy")):
         ax.set_xlabel("wall time [s] (dotted: global solve)")
-        ax.set_title(f"{pred}-based: max(|K/K_exact-1|, |G/G_exact-1|), labels = order m")
+        ax.set_title(f"{pred}-based prediction (point labels: order m)")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("relative error vs global solve")
+    axes[0].set_ylabel("max(|K/K_exact - 1|, |G/G_exact - 1|)")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
