@@ -8,9 +8,10 @@ iterative, and costs nothing; the solution is then shifted to zero mean translat
 (Eq. 10: fluctuations average to zero), which changes no relative displacement. Which
 particle is pinned does not change the moduli (tested).
 
-The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + Cholesky
-(LDL^T; the pinned matrix is symmetric positive (semi-)definite) by MUMPS with null-pivot
-detection (ICNTL(24) = 1), one factorisation for all loadings. Anything
+The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + LU by MUMPS
+with null-pivot detection (ICNTL(24) = 1), one factorisation for all loadings. (MUMPS
+Cholesky, ``-granfem_global_pc_type cholesky``, is ~15 % faster but failed to factor a
+sub-isostatic network at k_t/k_n = 1e-8 on 2 ranks, where LU succeeds.) Anything
 can be overridden on the command line or in the scene, e.g.
 ``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP that does not
 converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) count the
@@ -31,7 +32,7 @@ from granfem.moduli import LOADINGS, contact_forces
 from granfem.solvers.system import GlobalSystem
 
 PREFIX = "granfem_global_"
-DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
+DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
 
 
 @dataclass
