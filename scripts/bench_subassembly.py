@@ -5,6 +5,9 @@
         --tile 5 --kt 1e-4 1e-2 0.1 0.5 1 --orders 1 2 3 4 5 6
     # growth with N (tile k x k), one kt/kn, one order
     mpiexec -n 2 python scripts/bench_subassembly.py growth --tiles 1 2 3 4 5 --order 4
+    # 1 rank vs 2 ranks within one run (same machine load for both)
+    OMPI_MCA_mpi_yield_when_idle=1 mpiexec -n 2 python scripts/bench_subassembly.py scaling \
+        --kt 0.5 --orders 2 4 6
     # error-versus-time plot from the JSON files written by ``run``
     python scripts/bench_subassembly.py plot scripts/results/subassembly_*.json --out plot.png
     # the dense-kernel comparison behind the design choice (serial)
@@ -165,6 +168,42 @@ def growth(args):
         system.destroy()
 
 
+def scaling(args):
+    """1 rank vs all ranks within ONE mpiexec run, alternating, so that both see the same
+    machine load: predict() on COMM_WORLD, then on COMM_SELF on rank 0 while the other
+    ranks wait (run with OMPI_MCA_mpi_yield_when_idle=1 so that they do not spin)."""
+    warm_up()
+    network, n_disks = network_of(args.packing, args.tile)
+    law = ContactLaw(1.0, args.kt[0])
+    world = GlobalSystem(network, law, COMM)
+    world.matrix
+    single = GlobalSystem(network, law, MPI.COMM_SELF) if COMM.Get_rank() == 0 else None
+    if single is not None:
+        single.matrix
+    say(f"# scaling: {n_disks} disks, {network.n_nodes} nodes, kt/kn = {args.kt[0]}, "
+        f"{COMM.Get_size()} ranks vs 1, alternating, {args.repeat} repeats")
+    say("| m | wall 1 rank | wall all ranks | wall ratio | cpu 1 rank | cpu max rank | "
+        "cpu ratio |")
+    say("|---|---|---|---|---|---|---|")
+    for order in args.orders:
+        one, many = [], []
+        for _ in range(args.repeat):
+            COMM.Barrier()
+            p = predict(world, order, diagnostics=False)
+            many.append((p.wall_s, p.diagnostics["timing"]["cpu_s"]))
+            COMM.Barrier()
+            if single is not None:
+                p = predict(single, order, diagnostics=False)
+                one.append((p.wall_s, p.diagnostics["timing"]["cpu_s"]))
+            COMM.Barrier()
+        if COMM.Get_rank() == 0:
+            w1, c1 = np.median(one, axis=0)
+            wn, cn = np.median(many, axis=0)
+            say(f"| {order} | {w1:.3f} | {wn:.3f} | {w1 / wn:.2f} | {c1:.3f} | {cn:.3f} | "
+                f"{c1 / cn:.2f} |")
+        COMM.Barrier()
+
+
 def plot(args):
     import matplotlib
 
@@ -263,13 +302,18 @@ def main():
     p.add_argument("--tiles", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     p.add_argument("--order", type=int, default=4)
     p.add_argument("--no-global", action="store_true")
+    p = sub.add_parser("scaling", parents=[common])
+    p.add_argument("--tile", type=int, default=5)
+    p.add_argument("--orders", type=int, nargs="+", default=[2, 4, 6])
+    p.add_argument("--repeat", type=int, default=3)
     p = sub.add_parser("plot")
     p.add_argument("files", nargs="+")
     p.add_argument("--out", default=str(HERE / "results/subassembly_error_vs_time.png"))
     p = sub.add_parser("kernels")
     p.add_argument("--sizes", type=int, nargs="+", default=[15, 45, 90, 225, 435])
     args = parser.parse_args()
-    {"run": run, "growth": growth, "plot": plot, "kernels": kernels}[args.command](args)
+    {"run": run, "growth": growth, "scaling": scaling, "plot": plot,
+     "kernels": kernels}[args.command](args)
 
 
 if __name__ == "__main__":
