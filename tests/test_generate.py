@@ -106,7 +106,7 @@ def test_small_generation_statistics(tmp_path):
     assert a["stat_N"] == 400
     assert 3.95 <= a["stat_gamma"] <= 4.25  # 400 disks: wider than the 2,000-disk +-0.03
     assert a["stat_residual"] <= 1e-6
-    assert abs(a["stat_pressure"] / 2e-4 - 1) <= 0.05
+    assert abs(a["stat_pressure"] / 3e-4 - 1) <= 0.05
     assert 0.80 <= a["stat_eta"] <= 0.87
 
 

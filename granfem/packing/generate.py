@@ -48,7 +48,7 @@ from granfem.packing.io import Packing, read_packing, write_packing
 PRESETS = {
     "G353": {"protocol": "frictional", "pressure": 3e-4, "mu": 0.2, "kt_ratio": 0.5,
              "edot": 1e-3},
-    "G408": {"protocol": "frictionless", "pressure": 2e-4, "mu": 0.0, "kt_ratio": 0.0,
+    "G408": {"protocol": "frictionless", "pressure": 3e-4, "mu": 0.0, "kt_ratio": 0.0,
              "edot": 2e-4},
     "G429": {"protocol": "frictionless", "pressure": 3.6e-3, "mu": 0.0, "kt_ratio": 0.0,
              "edot": 2e-4},
@@ -385,7 +385,9 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
             f = (target - pl) / (hi["pressure"] - pl)
             f = min(max(f, 0.1), 0.9)
             eta_new = lo["eta"] + f * (hi["eta"] - lo["eta"])
-            _restore(dem, lo["snap"])
+            # frictional: always approach from below (a compression); frictionless: the
+            # energy minimum from the jammed side, which relaxes much faster than near jamming
+            _restore(dem, (lo if p["protocol"] == "frictional" else hi)["snap"])
         elif lo is not None:  # still below: compress (faster while unjammed)
             unjammed = 0
             for h in reversed(history):
