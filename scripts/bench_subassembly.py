@@ -73,6 +73,9 @@ def rel(a, b):
 def warm_up():
     """Load the cached numba kernels once (a per-process cost, not an order's)."""
     from granfem.packing.lattice import perturbed_lattice
+    from granfem.solvers.subassembly import load_kernels
+
+    say(f"# numba kernels loaded in {load_kernels():.2f} s")
 
     system = GlobalSystem(build_network(perturbed_lattice(4, 4, seed=0)), ContactLaw(1.0, 0.5),
                           COMM)

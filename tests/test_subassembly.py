@@ -257,3 +257,10 @@ def test_diagnostics_are_json_and_point_data_sized():
     with pytest.raises(ValueError):
         predict(system, 1, stiffness="mean")
     system.destroy()
+
+
+def test_load_kernels_is_cheap_the_second_time():
+    from granfem.solvers.subassembly import load_kernels
+
+    load_kernels()
+    assert load_kernels() < 0.1

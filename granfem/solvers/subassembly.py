@@ -249,6 +249,24 @@ def _patch_matrix(ptr, nodes, d, a_ptr, a_idx, a_val, n_union, i):
     return a
 
 
+def load_kernels() -> float:
+    """Load (or, the first time on a machine, compile) the numba kernels on tiny inputs.
+
+    A once-per-process cost (about 0.2-0.7 s from numba's on-disk cache, several seconds
+    when compiling): call it before timing ``predict``. Returns the seconds it took."""
+    t = time.perf_counter()
+    ptr = np.array([0, 1], dtype=np.int64)
+    one = np.zeros(1, dtype=np.int64)
+    hop_sets(np.array([0, 1, 2], dtype=np.int64), np.array([1, 0], dtype=np.int64), [0], 1)
+    a_ptr = np.array([0, 1], dtype=np.int64)
+    for mode in (0, 1, 2):
+        _solve_patches(ptr, one.copy(), one + 1, 1, a_ptr, np.zeros(1, dtype=np.int64),
+                       np.ones(1), np.ones((1, 1)), mode, 1e-10, np.zeros((1, 1, 1)), one.copy(),
+                       one.copy(), np.zeros(1), np.zeros(1))
+    _patch_matrix(ptr, one.copy(), 1, a_ptr, np.zeros(1, dtype=np.int64), np.ones(1), 1, 0)
+    return time.perf_counter() - t
+
+
 # -- PETSc side ----------------------------------------------------------------------------
 def _average_matrix(system) -> PETSc.Mat:
     """K-bar of Eq. 22 assembled over the network's contacts (Eq. 24's left-hand side)."""
