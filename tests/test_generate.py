@@ -150,3 +150,17 @@ def test_generate_cached(tmp_path):
     assert generate_cached(params, tmp_path, progress=False) == path
     assert path.stat().st_mtime_ns == mtime
     assert params_key(dict(params, seed=6)) != params_key(params)
+
+
+def test_params_validation_and_psd():
+    from granfem.packing.generate import radii, resolve_params
+
+    with pytest.raises(ValueError, match="unknown generation parameters"):
+        resolve_params({"N": 10})
+    with pytest.raises(ValueError, match="psd"):
+        resolve_params({"psd": "bimodal"})
+    p = resolve_params({"preset": "G408", "mu": 0.5})
+    assert p["mu"] == 0.0 and p["kt_ratio"] == 0.0  # frictionless means frictionless
+    for psd in ("lognormal", "uniform"):
+        d = 2 * radii(20000, psd, 1.0, 0.25, seed=0)
+        assert abs(d.mean() - 1) < 0.01 and abs(d.std() / d.mean() - 0.25) < 0.01

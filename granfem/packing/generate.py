@@ -55,7 +55,7 @@ PRESETS = {
 }
 
 DEFAULTS = {
-    "n": 2000, "cv": 0.25, "mean_diameter": 1.0, "seed": 1, "protocol": "frictionless",
+    "n": 2000, "psd": "lognormal", "cv": 0.25, "mean_diameter": 1.0, "seed": 1, "protocol": "frictionless",
     "pressure": 1e-4, "mu": 0.0, "kt_ratio": 0.0, "kn": 1.0, "edot": 1e-3, "eta0": 0.4,
     "alpha": 0.7, "tol": 1e-6, "p_tol": 0.05, "dt_frac": 0.15, "fire_dt_max": 3.0,
     "max_relax_steps": 400000, "max_iterations": 40, "coarse_tol": 1e-3,
@@ -78,6 +78,10 @@ def resolve_params(params: dict | None = None) -> dict:
     out.update(params)
     if out["protocol"] not in ("frictionless", "frictional"):
         raise ValueError(f"protocol must be 'frictionless' or 'frictional', got {out['protocol']!r}")
+    if out["psd"] not in PSDS:
+        raise ValueError(f"psd must be one of {PSDS}, got {out['psd']!r}")
+    if not 0 <= float(out["cv"]) < 0.5:
+        raise ValueError(f"cv (std/mean of the diameters) must be in [0, 0.5), got {out['cv']}")
     if out["protocol"] == "frictionless":
         out["mu"], out["kt_ratio"] = 0.0, 0.0
     out["n"] = int(out["n"])
@@ -88,6 +92,19 @@ def resolve_params(params: dict | None = None) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Initial gas
 # ---------------------------------------------------------------------------------------------
+
+
+PSDS = ("lognormal", "uniform")
+
+
+def radii(n, psd="lognormal", mean_diameter=1.0, cv=0.25, seed=0):
+    """N radii: ``psd`` 'lognormal' or 'uniform' diameters with mean ``mean_diameter`` and
+    std/mean ``cv`` (cv = 0: all equal)."""
+    if psd == "uniform":
+        half = math.sqrt(3.0) * cv * mean_diameter
+        rng = np.random.default_rng(seed)
+        return 0.5 * rng.uniform(mean_diameter - half, mean_diameter + half, n)
+    return lognormal_radii(n, mean_diameter, cv, seed)
 
 
 def lognormal_radii(n, mean_diameter=1.0, cv=0.25, seed=0):
@@ -147,7 +164,7 @@ def _rsa(r, L, seed):
 def initial_gas(p: dict):
     """(x, r, box) of the dilute gas: RSA at packing fraction eta0 (larger disks placed first),
     disks then numbered along rows of the box."""
-    r = lognormal_radii(p["n"], p["mean_diameter"], p["cv"], p["seed"])
+    r = radii(p["n"], p["psd"], p["mean_diameter"], p["cv"], p["seed"])
     order = np.argsort(-r, kind="stable")
     L = math.sqrt(np.pi * np.sum(r ** 2) / p["eta0"])
     x_sorted, placed = _rsa(np.ascontiguousarray(r[order]), L, p["seed"])
