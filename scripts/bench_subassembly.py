@@ -266,9 +266,9 @@ def kernels(args):
             nodes = np.arange(batch * k, dtype=np.int64)
             out = np.zeros((batch, 2, 3))
             zeros = np.zeros(batch, dtype=np.int64)
-            args_k = (ptr, nodes, np.ones(batch, dtype=np.int64), 3, csr.indptr.astype(np.int64),
+            args_k = (ptr, nodes, np.zeros(batch * k, dtype=np.int64), np.ones(batch, dtype=np.int64), 3, csr.indptr.astype(np.int64),
                       csr.indices.astype(np.int64), csr.data, rhs, 0, 1e-10, out, zeros.copy(),
-                      zeros.copy(), np.zeros(batch), np.zeros(batch))
+                      zeros.copy(), np.zeros(batch), np.zeros(batch), 0)
             sa._solve_patches(*args_k)
             t = time.perf_counter()
             sa._solve_patches(*args_k)

@@ -264,3 +264,18 @@ def test_load_kernels_is_cheap_the_second_time():
 
     load_kernels()
     assert load_kernels() < 0.1
+
+
+def test_ring_elimination_equals_dense_cholesky():
+    """The block (ring by ring) elimination and the dense Cholesky give the same field."""
+    network = build_network(perturbed_lattice(12, 12, seed=6, keep_fraction=0.75))
+    for kt in (0.0, 0.5):
+        system = GlobalSystem(network, ContactLaw(1.0, kt))
+        for order in (1, 3, 5):
+            dense = predict(system, order, kernel="dense", diagnostics=False)
+            rings = predict(system, order, kernel="rings", ring_min=0, diagnostics=False)
+            for name in dense.fields:
+                a = gathered(dense.fields[name], system.comm)
+                b = gathered(rings.fields[name], system.comm)
+                np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max())
+        system.destroy()

@@ -15,14 +15,21 @@ Design (measured, see scripts/bench_subassembly.py):
   other rank), and scatters b to the same DOFs. A rank with no nodes takes part in the
   collective calls with empty index sets.
 - A numba kernel loops over the patches: it gathers the dense patch matrix from that
-  sequential CSR matrix (patch nodes in breadth-first order, p first), factorises it with
-  LAPACK ``dpotrf`` (Cholesky: the patch matrix is a principal submatrix of the symmetric
-  positive semi-definite K; called through numba's own LAPACK binding so that the kernel
-  is cached on disk) and solves all loadings with that one factor (two triangular sweeps
-  per loading). Per-patch Python calls into PETSc or numpy cost more than the solves at
-  these sizes (tens to hundreds of DOFs); numpy's stacked ``linalg.solve`` was slower
-  than the kernel (``scripts/bench_subassembly.py --kernels``). OpenBLAS is held to one
-  thread during the kernel: its threads made solves of ~100 rows ~10x slower here.
+  sequential CSR matrix and factorises it with LAPACK ``dpotrf`` (Cholesky: the patch
+  matrix is a principal submatrix of the symmetric positive semi-definite K; called
+  through numba's own LAPACK binding so that the kernel is cached on disk), solving all
+  loadings with that one factor. The patch is laid out in reverse breadth-first order
+  (outermost inner ring first, p last), which makes its matrix block tridiagonal by rings
+  (a contact joins particles at most one hop apart). Patches of fewer than ``RING_MIN``
+  DOFs get a dense Cholesky and two triangular sweeps (the back substitution only over
+  p's last d rows); larger ones are eliminated ring by ring (block Cholesky without the
+  zero blocks: ``_ring_solve``), which leaves p's d x d Schur complement system and no
+  back substitution at all: 2-2.5x faster from m = 6 on, slower for small patches
+  (measured on the G408 packing tiled 2x2). Per-patch Python calls into PETSc or numpy
+  cost more than the solves at these sizes; numpy's stacked ``linalg.solve`` was no
+  faster than the dense kernel and needs padding (``scripts/bench_subassembly.py
+  kernels``). OpenBLAS is held to one thread during the kernel: its threads made solves
+  of ~100 rows ~10x slower here.
 
 Singular sub-assemblies (``singular``):
 
@@ -66,6 +73,8 @@ from granfem.model.neighbourhood import adjacency, hop_sets
 from granfem.moduli import LOADINGS
 
 STIFFNESS = ("local", "average")
+KERNELS = {"dense": 0, "rings": 3}  # the Cholesky of singular="filter"
+RING_MIN = 96  # DOFs from which elimination by rings beats dense Cholesky (measured)
 SINGULAR = ("filter", "pinv")
 DEFAULT_RCOND = 1e-10
 ILL_CONDITIONED = 1e8
@@ -173,9 +182,11 @@ def _pinv_centre(a, b, d, rcond, out_i):
 
 
 @numba.njit(cache=True)
-def _solve_patches(ptr, nodes, n_outer, d, a_ptr, a_idx, a_val, rhs, mode, rcond,
-                   out, status, discarded, lam_max, lam_min):
-    """Solve every patch. mode 0: Cholesky (pinv fallback), 1: pinv, 2: eigenvalues only.
+def _solve_patches(ptr, nodes, hops, n_outer, d, a_ptr, a_idx, a_val, rhs, mode, rcond,
+                   out, status, discarded, lam_max, lam_min, ring_min=0):
+    """Solve every patch. mode 0: dense Cholesky, 3: Cholesky by rings for patches of at
+    least ``ring_min`` DOFs, dense below (both with the pinv fallback), 1: pinv, 2:
+    eigenvalues only.
 
     nodes are union-local node indices (patch i: nodes[ptr[i]:ptr[i+1]], centre first);
     rhs (nl, n_union_dofs); out (n_patches, nl, d) the centre's fluctuations."""
@@ -188,6 +199,7 @@ def _solve_patches(ptr, nodes, n_outer, d, a_ptr, a_idx, a_val, rhs, mode, rcond
     nl = rhs.shape[0]
     abuf = np.empty(nmax * nmax)
     bbuf = np.empty(nl * nmax)
+    bounds = np.empty(kmax + 1, dtype=np.int64)
     for i in range(len(ptr) - 1):
         s = ptr[i]
         k = ptr[i + 1] - s
@@ -204,13 +216,82 @@ def _solve_patches(ptr, nodes, n_outer, d, a_ptr, a_idx, a_val, rhs, mode, rcond
             discarded[i], lam_max[i], lam_min[i] = _pinv_centre(a, b, d, rcond, out[i])
             status[i] = PINV if n_outer[i] > 0 else FLOATING
             continue
-        if _potrf(_KIND_D, _UPLO_L, n, a.ctypes, n) != 0:  # not positive definite
+        if mode == 3 and n >= ring_min:
+            # ring blocks in the reversed breadth-first order: outermost inner ring first
+            nb = 0
+            bounds[0] = 0
+            for pos in range(1, k):
+                if hops[s + k - 1 - pos] != hops[s + k - pos]:
+                    nb += 1
+                    bounds[nb] = pos * d
+            nb += 1
+            bounds[nb] = n
+            failed = _ring_solve(a, b, bounds[:nb + 1], d, out[i]) != 0
+        else:
+            failed = _potrf(_KIND_D, _UPLO_L, n, a.ctypes, n) != 0
+            if not failed:
+                _centre_solve(a, b, d, out[i])
+        if failed:  # not positive definite: a floppy patch
+            out[i, :, :] = 0.0
             _gather(s, k, d, nodes, where, a_ptr, a_idx, a_val, rhs, a, b)
             discarded[i], lam_max[i], lam_min[i] = _pinv_centre(a, b, d, rcond, out[i])
             status[i] = FALLBACK
             continue
-        _centre_solve(a, b, d, out[i])
         status[i] = OK
+
+
+@numba.njit(cache=True, fastmath=True)
+def _ring_solve(a, b, bounds, d, out_i):
+    """Block Cholesky elimination of a block-tridiagonal patch, outer ring first.
+
+    In reversed breadth-first order a ring couples only to its two neighbouring rings, so
+    the factor of the patch matrix has no fill outside the ring blocks: eliminating ring
+    by ring (S = U^T U of the ring block, W = U^-T A_(ring, next), next -= W^T W, and the
+    same on the loads) does the useful part of the dense factorisation only, and leaves
+    the centre's d x d Schur complement system, solved last (no back substitution). Returns
+    0, or 1 if a block is not positive definite."""
+    nb = len(bounds) - 1
+    nl = b.shape[0]
+    for blk in range(nb):
+        r0, r1 = bounds[blk], bounds[blk + 1]
+        nk = r1 - r0
+        sblk = np.ascontiguousarray(a[r0:r1, r0:r1])
+        if _potrf(_KIND_D, _UPLO_L, nk, sblk.ctypes, nk) != 0:
+            return 1
+        # y = U^-T b_k for every load (U: upper triangle of sblk)
+        for load in range(nl):
+            for ii in range(nk):
+                b[load, r0 + ii] /= sblk[ii, ii]
+                yi = b[load, r0 + ii]
+                for jj in range(ii + 1, nk):
+                    b[load, r0 + jj] -= sblk[ii, jj] * yi
+        if blk == nb - 1:  # the centre: back substitution U x = y
+            for load in range(nl):
+                for ii in range(nk - 1, -1, -1):
+                    acc = b[load, r0 + ii]
+                    for jj in range(ii + 1, nk):
+                        acc -= sblk[ii, jj] * b[load, r0 + jj]
+                    b[load, r0 + ii] = acc / sblk[ii, ii]
+                for c in range(d):
+                    out_i[load, c] = b[load, r1 - d + c]
+            return 0
+        c0, c1 = r1, bounds[blk + 2]
+        nn = c1 - c0
+        w = np.ascontiguousarray(a[r0:r1, c0:c1])
+        for ii in range(nk):  # W = U^-T A_(k, k+1), by rows of U
+            inv = 1.0 / sblk[ii, ii]
+            for jj in range(nn):
+                w[ii, jj] *= inv
+            for ll in range(ii + 1, nk):
+                f = sblk[ii, ll]
+                if f != 0.0:
+                    for jj in range(nn):
+                        w[ll, jj] -= f * w[ii, jj]
+        a[c0:c1, c0:c1] -= np.dot(w.T, w)
+        for load in range(nl):
+            y = np.ascontiguousarray(b[load, r0:r1])
+            b[load, c0:c1] -= np.dot(w.T, y)
+    return 0
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -259,10 +340,10 @@ def load_kernels() -> float:
     one = np.zeros(1, dtype=np.int64)
     hop_sets(np.array([0, 1, 2], dtype=np.int64), np.array([1, 0], dtype=np.int64), [0], 1)
     a_ptr = np.array([0, 1], dtype=np.int64)
-    for mode in (0, 1, 2):
-        _solve_patches(ptr, one.copy(), one + 1, 1, a_ptr, np.zeros(1, dtype=np.int64),
-                       np.ones(1), np.ones((1, 1)), mode, 1e-10, np.zeros((1, 1, 1)), one.copy(),
-                       one.copy(), np.zeros(1), np.zeros(1))
+    for mode in (0, 1, 2, 3):
+        _solve_patches(ptr, one.copy(), one.copy(), one + 1, 1, a_ptr,
+                       np.zeros(1, dtype=np.int64), np.ones(1), np.ones((1, 1)), mode, 1e-10,
+                       np.zeros((1, 1, 1)), one.copy(), one.copy(), np.zeros(1), np.zeros(1), 0)
     _patch_matrix(ptr, one.copy(), 1, a_ptr, np.zeros(1, dtype=np.int64), np.ones(1), 1, 0)
     return time.perf_counter() - t
 
@@ -325,7 +406,8 @@ def _gathered_quantiles(comm, values: np.ndarray, qs) -> list:
 
 def predict(system, order: int, stiffness: str = "local", singular: str = "filter",
             rcond: float = DEFAULT_RCOND, loadings=("K", "G"), exact: dict | None = None,
-            diagnostics: bool = True) -> Prediction:
+            diagnostics: bool = True, kernel: str = "rings",
+            ring_min: int = RING_MIN) -> Prediction:
     """The order-``order`` sub-assembly field {u*, w*} of every particle (Section 3).
 
     Collective over ``system.comm``. ``stiffness``: ``"local"`` (Eq. 16) or ``"average"``
@@ -406,10 +488,12 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
     discarded = np.zeros(n_patch, dtype=np.int64)
     lam_max = np.full(n_patch, np.nan)
     lam_min = np.full(n_patch, np.nan)
-    mode = 1 if singular == "pinv" else 0
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {tuple(KERNELS)}, got {kernel!r}")
+    mode = 1 if singular == "pinv" else KERNELS[kernel]
     with single_threaded_blas():
-        _solve_patches(hs.ptr, patch_nodes, hs.n_outer, d, *part.csr, part.rhs, mode,
-                       float(rcond), out, status, discarded, lam_max, lam_min)
+        _solve_patches(hs.ptr, patch_nodes, hs.hops, hs.n_outer, d, *part.csr, part.rhs, mode,
+                       float(rcond), out, status, discarded, lam_max, lam_min, int(ring_min))
     fields = {}
     for k, name in enumerate(loadings):
         vec = lay.create_vec()
@@ -483,13 +567,13 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
 
     if diagnostics:
         t = time.perf_counter()
-        if mode == 0:
+        if mode != 1:
             # eigenvalues of every patch (the Cholesky pass does not give them)
             dummy_out = np.zeros_like(out)
             with single_threaded_blas():
-                _solve_patches(hs.ptr, patch_nodes, hs.n_outer, d, *part.csr, part.rhs, 2,
+                _solve_patches(hs.ptr, patch_nodes, hs.hops, hs.n_outer, d, *part.csr, part.rhs, 2,
                                float(rcond), dummy_out, np.zeros(n_patch, dtype=np.int64),
-                               np.zeros(n_patch, dtype=np.int64), lam_max, lam_min)
+                               np.zeros(n_patch, dtype=np.int64), lam_max, lam_min, 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             cond = np.where(lam_min > 0.0, lam_max / lam_min, np.inf)
         floating = hs.n_outer == 0
