@@ -20,7 +20,7 @@ METHODS = ("global", "mean_field", "mean_field_exact", "subassembly")
 
 @dataclass(frozen=True)
 class Key:
-    kind: str              # "float", "int", "bool", "str", "path", "list[float]", ... "options"
+    kind: str              # "float", "int", "bool", "str", "path", "list[float]", ... "options", "table"
     default: object
     doc: str
     choices: tuple = ()
@@ -29,7 +29,17 @@ class Key:
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "packing": {
-        "file": Key("path", None, "packing file (.h5 or .npz, see README 'Packing files')"),
+        "file": Key("path", None, "packing file: granfem's .h5/.npz (README 'Packing files'), "
+                    "a LAMMPS dump (.dump, .lammpstrj) or an 'x y r' text file (.txt, .csv, "
+                    ".dat, .xyr); give either file or [packing.generate]"),
+        "generate": Key("table", None, "[packing.generate] table: make the packing with "
+                        "granfem's DEM (keys of granfem.packing.generate, e.g. preset = "
+                        "'G353', n = 2000, seed = 1); cached in cache_dir by its parameters"),
+        "cache_dir": Key("path", "packings", "where generated packings are cached"),
+        "contact_tol": Key("float", 1e-6, "LAMMPS/text files: contacts are pairs with "
+                           "|l| <= (r_p + r_q)(1 + contact_tol)"),
+        "box": Key("list[float]", [], "text files: (Lx, Ly) of the periodic box, if the "
+                   "file does not give it"),
         "filter": Key("bool", True, "apply the Section 4 filtering of unstable contacts"),
         "tile": Key("list[int]", [1, 1], "tile the periodic packing kx x ky times"),
     },
@@ -93,9 +103,10 @@ def _check(src, name: str, key: Key, value):
     elif kind in ("str", "path"):
         if not isinstance(value, str):
             raise InputError(src, name, f"a string, got {value!r}")
-    elif kind == "options":
+    elif kind in ("options", "table"):
         if not isinstance(value, dict):
-            raise InputError(src, name, f"a table of PETSc options, got {value!r}")
+            what = "a table of PETSc options" if kind == "options" else "a table"
+            raise InputError(src, name, f"{what}, got {value!r}")
         for k, v in value.items():
             if not isinstance(v, (str, int, float, bool)):
                 raise InputError(src, f"{name}.{k}", f"a string or number, got {v!r}")
@@ -133,8 +144,18 @@ def resolve(raw: dict, source="<scene>", base_dir: Path | None = None) -> dict:
 
 
 def _check_values(src, scene):
-    if scene["packing"]["file"] is None:
-        raise InputError(src, "packing.file", "a packing file")
+    pk = scene["packing"]
+    if (pk["file"] is None) == (pk["generate"] is None):
+        raise InputError(src, "packing.file", "either a packing file or a [packing.generate] "
+                         "table, not both or neither")
+    if pk["generate"] is not None:
+        from granfem.packing.generate import resolve_params
+        try:
+            pk["generate"] = resolve_params(pk["generate"])
+        except ValueError as exc:
+            raise InputError(src, "packing.generate", str(exc)) from None
+    if pk["box"] and (len(pk["box"]) != 2 or min(pk["box"]) <= 0):
+        raise InputError(src, "packing.box", f"two lengths > 0, got {pk['box']}")
     tile = scene["packing"]["tile"]
     if len(tile) != 2 or min(tile) < 1:
         raise InputError(src, "packing.tile", f"two integers >= 1, got {tile}")
@@ -204,7 +225,6 @@ def describe() -> str:
     for section, keys in SCHEMA.items():
         out.append(f"  [{section}]")
         for name, key in keys.items():
-            default = "(required)" if key.default is None and section == "packing" and name == "file" \
-                else json.dumps(key.default)
+            default = "(none)" if key.default is None else json.dumps(key.default)
             out.append(f"    {name} = {default}\n        {key.kind}: {key.doc}")
     return "\n".join(out)

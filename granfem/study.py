@@ -24,6 +24,7 @@ from granfem.moduli import LOADINGS, Moduli, contact_forces, evaluate, uniform_s
 from granfem.output.xdmf import write_fields
 from granfem.output.results import atomic_write, read_results, record_key, write_results
 from granfem.packing.io import read_packing
+from granfem.packing.readers import read_any
 from granfem.packing.tiling import tile
 from granfem.solvers.global_solve import solve_global
 from granfem.solvers.system import ContactLaw, GlobalSystem
@@ -46,9 +47,19 @@ class Log:
         self(f"warning: {message}")
 
 
-def load_packing(scene: dict):
-    packing = read_packing(scene["packing"]["file"])
-    kx, ky = scene["packing"]["tile"]
+def load_packing(scene: dict, comm=MPI.COMM_WORLD):
+    """The scene's packing: read (any supported format) or generated (rank 0, cached)."""
+    pk = scene["packing"]
+    if pk["generate"] is not None:
+        path = None
+        if comm.Get_rank() == 0:
+            from granfem.packing.generate import generate_cached
+            path = str(generate_cached(pk["generate"], pk["cache_dir"]))
+        path = comm.bcast(path, root=0)
+        packing = read_packing(path)
+    else:
+        packing = read_any(pk["file"], tol=pk["contact_tol"], box=pk["box"] or None)
+    kx, ky = pk["tile"]
     return tile(packing, kx, ky) if (kx, ky) != (1, 1) else packing
 
 
@@ -229,7 +240,7 @@ def metadata(scene, network, comm, log) -> dict:
             "petsc4py": petsc4py.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
             "meshio": meshio.__version__, "ranks": comm.Get_size(),
             "petsc_options": PETSc.Options().getAll(), "scene_fingerprint": scenes.fingerprint(scene),
-            "packing": {"file": scene["packing"]["file"], "attrs": network.packing.attrs,
+            "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
                         **network.statistics()},
             "warnings": log.warnings}
 
@@ -238,9 +249,10 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
     """Run a resolved scene; returns the records (also written to the output directory)."""
     log = Log(comm)
     out_dir = Path(scene["output"]["dir"])
-    network = build_network(load_packing(scene), filtering=scene["packing"]["filter"])
+    network = build_network(load_packing(scene, comm), filtering=scene["packing"]["filter"])
     stats = network.statistics()
-    log(f"granfem {granfem.__version__} on {comm.Get_size()} rank(s): {scene['packing']['file']}")
+    source = scene["packing"]["file"] or network.packing.source
+    log(f"granfem {granfem.__version__} on {comm.Get_size()} rank(s): {source}")
     log(f"  {stats['particles']} particles ({stats['particles_in_file'] - stats['particles']} "
         f"rattlers or filtered out), {stats['contacts']} contacts, Gamma = "
         f"{stats['coordination']:.4f}, eta = {stats['packing_fraction']:.4f}")
@@ -263,6 +275,12 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
             continue
         log(f"kt/kn = {ratio:g}")
         new = run_ratio(scene, network, ratio, pinned, comm, log, out_dir)
+        # a row's time is its slowest rank's; every rank returns rank 0's records
+        slowest = np.array([r["wall_s"] for r in new], dtype=float)
+        comm.Allreduce(MPI.IN_PLACE, slowest, op=MPI.MAX)
+        for rec, wall in zip(new, slowest):
+            rec["wall_s"] = float(wall)
+        new = comm.bcast(new, root=0)
         for rec in new:
             if rec["method"] != "subassembly":
                 pred = f" ({rec['predictor']})" if rec["predictor"] else ""

@@ -53,6 +53,10 @@ dir = "out"
     ("[packing]\nfile = 'p.h5'\n[analysis]\nmethods = ['subassembly']\norders = [0]\n",
      "analysis.orders"),
     ("[contact]\nkn = 1\n", "packing.file"),
+    ("[packing]\nfile = 'p.h5'\n[packing.generate]\nn = 100\n", "packing.file"),
+    ("[packing.generate]\nN = 100\n", "packing.generate"),
+    ("[packing]\ngenerate = 3\n", "packing.generate"),
+    ("[packing]\nfile = 'p.txt'\nbox = [1.0]\n", "packing.box"),
     ("[packing\nfile = 'p.h5'\n", "file"),
 ])
 def test_scene_errors_name_the_key(tmp_path, text, field):
@@ -166,3 +170,37 @@ def test_cli_runs_a_scene_with_petsc_options(tmp_path):
     records = json.loads((tmp_path / "out" / "results.json").read_text())["records"]
     glob = [r for r in records if r["method"] == "global"]
     assert glob and all(r["solver"]["ksp_type"] == "cg" for r in glob)
+
+
+def test_generated_packing_scene_is_cached(shared_tmp):
+    text = BASIC.replace('file = "packing.h5"', 'cache_dir = "cache"\n[packing.generate]\n'
+                         'preset = "G429"\nn = 200\nseed = 5').replace("[0.5, 1.0]", "[1.0]")
+    path = write_scene(shared_tmp, text)
+    scene = scenes.load(path)
+    assert scene["packing"]["generate"]["n"] == 200  # the preset's parameters filled in
+    run(scene)
+    cached = sorted((shared_tmp / "cache").glob("*.h5"))
+    assert len(cached) == 1
+    meta = json.loads((shared_tmp / "out" / "results.json").read_text())["metadata"]
+    assert meta["packing"]["file"] == str(cached[0])
+    assert meta["packing"]["particles_in_file"] == 200
+
+
+def test_text_packing_scene_detects_contacts(shared_tmp):
+    """An 'x y r' file of a triangular lattice: contacts found by overlap, exact moduli."""
+    pk = triangular_lattice(6, 6)
+    xyr = shared_tmp / "lattice.xyr"
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        np.savetxt(xyr, np.column_stack([pk.x, pk.r]))
+    box = ", ".join(repr(float(v)) for v in pk.box)
+    text = BASIC.replace('file = "packing.h5"', f'file = "lattice.xyr"\nbox = [{box}]\n'
+                         'contact_tol = 1e-9')
+    records = run(scenes.load(write_scene(shared_tmp, text)), fresh=True)
+    glob = {r["kt_over_kn"]: r for r in records
+            if r["method"] == "global" and r["predictor"] == "stress"}
+    exact = {r["kt_over_kn"]: r for r in records if r["method"] == "mean_field_exact"
+             and r["predictor"] == "stress"}
+    for ratio, rec in glob.items():  # a lattice deforms affinely: global = uniform strain
+        assert rec["K"] == pytest.approx(exact[ratio]["K"], rel=1e-10)
+    meta = json.loads((shared_tmp / "out" / "results.json").read_text())["metadata"]
+    assert meta["packing"]["contacts"] == pk.n_contacts
