@@ -20,8 +20,8 @@ PETSc options (command line; they win over [solver] options and the defaults):
   -granfem_global_pc_type lu                 (default lu; cholesky is ~15 % faster
                                              but less robust near mechanisms)
   -granfem_global_pc_factor_mat_solver_type mumps   (default mumps; also superlu_dist,
-                                             umfpack, petsc; MUMPS null-pivot detection
-                                             counts the floppy modes of a mechanism)
+                                             umfpack, petsc; MUMPS null pivots estimate
+                                             the floppy modes of a mechanism)
   e.g. -granfem_global_ksp_type cg -granfem_global_pc_type gamg -granfem_global_ksp_rtol 1e-12
   A KSP that does not converge is an error. Other PETSc options (-log_view, ...) work too.
 

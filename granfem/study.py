@@ -81,6 +81,16 @@ def moduli_record(ratio, method, moduli: Moduli, wall_s, **extra) -> dict:
             **moduli.as_dict(), "wall_s": wall_s, **extra}
 
 
+def maxwell_floppy_modes(system) -> int:
+    """Maxwell's lower bound on the floppy modes of the pinned network: degrees of freedom
+    less the two pinned translations less the constraints (one per contact with k_t = 0,
+    two with k_t > 0). Exact when the network carries no state of self-stress (checked
+    against the dense null space in tests/test_extremes.py)."""
+    lay = system.layout
+    per_contact = 1 if lay.d == 2 else 2
+    return max(0, lay.n_dofs - 2 - per_contact * system.network.n_contacts)
+
+
 def clip_mechanism(moduli: Moduli, reference: Moduli) -> Moduli:
     """Set moduli that are zero within round-off (a mechanism) to exactly zero."""
     k = 0.0 if abs(moduli.K) <= ZERO_MODULUS * abs(reference.K) else moduli.K
@@ -161,9 +171,12 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
         response = evaluate(system, solution.fields)
         wall = setup_s + time.perf_counter() - t0
         exact = solution.fields
+        maxwell = maxwell_floppy_modes(system)
         if solution.floppy_modes:
-            log.warn(f"kt/kn = {ratio:g}: the network is a mechanism: {solution.floppy_modes} "
-                     f"floppy modes (MUMPS null pivots of the pinned global matrix)")
+            log.warn(f"kt/kn = {ratio:g}: the network is a mechanism: MUMPS found "
+                     f"{solution.floppy_modes} null pivots in the pinned global matrix (a "
+                     f"threshold-based estimate, often low); Maxwell's count gives at least "
+                     f"{maxwell} floppy modes")
         moduli = {}
         for predictor, m in (("stress", response.stress_based), ("energy", response.energy_based)):
             moduli[predictor] = clip_mechanism(m, reference)
@@ -180,7 +193,8 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
                 ratio, "global", Moduli(m.K / kn, m.G / kn), wall, predictor=predictor,
                 residual_force=max(solution.residual_force.values()),
                 residual_moment=max(solution.residual_moment.values()),
-                floppy_modes=solution.floppy_modes, anisotropy=response.anisotropy,
+                floppy_modes=solution.floppy_modes, maxwell_floppy_modes=maxwell,
+                anisotropy=response.anisotropy,
                 tensor=response.tensor / kn, residual=status, timings=timings,
                 iterations=solution.iterations, solver=solution.options))
         if scene["output"]["xdmf"]:

@@ -66,7 +66,9 @@ def test_sub_isostatic_central_forces_is_a_mechanism(shared_tmp):
     assert meta["packing"]["coordination"] < 4
     zero = records[(0.0, "global", "stress")]
     assert zero["K"] == 0.0 and zero["G"] == 0.0 and zero["floppy_modes"] > 0
-    assert any(f"{zero['floppy_modes']} floppy modes" in w for w in meta["warnings"])
+    assert any(f"{zero['floppy_modes']} null pivots" in w and
+               f"at least {zero['maxwell_floppy_modes']} floppy modes" in w
+               for w in meta["warnings"])
     small, smaller = records[(1e-6, "global", "stress")], records[(1e-8, "global", "stress")]
     assert small["floppy_modes"] == 0 and small["K"] > 0 and small["G"] > 0
     np.testing.assert_allclose(small["K"] / smaller["K"], 100.0, rtol=1e-3)
@@ -85,3 +87,29 @@ def test_unfiltered_chains_are_floppy_but_the_rest_is_rigid(shared_tmp):
     rec = unfiltered[(1e-4, "global", "stress")]
     assert rec["floppy_modes"] > 0 and rec["K"] > 0
     assert filtered[(1e-4, "global", "stress")]["floppy_modes"] == 0
+
+
+def test_maxwell_count_against_the_dense_null_space():
+    """On the shipped loose frictional packing at kt = 0 (Gamma = 3.53 < 4), the dense
+    eigenvalues of K show a clean gap; their null space, less the two translations, is the
+    Maxwell count exactly (no states of self-stress). MUMPS's null pivots fall short of it."""
+    import scipy.sparse as sp
+
+    from granfem.model.network import build_network
+    from granfem.packing.io import read_packing
+    from granfem.solvers.global_solve import solve_global
+    from granfem.solvers.system import ContactLaw, GlobalSystem
+    from granfem.study import maxwell_floppy_modes
+
+    network = build_network(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"))
+    system = GlobalSystem(network, ContactLaw(1.0, 0.0), MPI.COMM_SELF)
+    ai, aj, av = system.matrix.getValuesCSR()
+    eig = np.linalg.eigvalsh(sp.csr_matrix((av, aj, ai)).toarray())
+    null = int(np.sum(eig < 1e-10 * eig.max()))
+    assert np.sum(eig < 1e-6 * eig.max()) == null  # a clean gap: the count is not a guess
+    assert maxwell_floppy_modes(system) == null - 2
+    solution = solve_global(system, loadings=("K",))
+    assert 0 < solution.floppy_modes <= null - 2
+    for vec in solution.fields.values():
+        vec.destroy()
+    system.destroy()

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = ("kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
-           "wall_s", "residual_force", "residual_moment", "floppy_modes", "anisotropy")
+           "wall_s", "residual_force", "residual_moment", "floppy_modes", "maxwell_floppy_modes",
+           "anisotropy")
 KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
 
 

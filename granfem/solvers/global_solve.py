@@ -14,8 +14,9 @@ Cholesky, ``-granfem_global_pc_type cholesky``, is ~15 % faster but failed to fa
 sub-isostatic network at k_t/k_n = 1e-8 on 2 ranks, where LU succeeds.) Anything
 can be overridden on the command line or in the scene, e.g.
 ``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP that does not
-converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) count the
-floppy modes of the pinned system: a mechanism.
+converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) flag a
+mechanism; their number is a threshold-based estimate of its floppy modes (often low: the
+study also reports Maxwell's count).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from granfem.solvers.system import GlobalSystem
 
 PREFIX = "granfem_global_"
 DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14), unless the options set it
 
 
 @dataclass
@@ -100,7 +102,11 @@ class GlobalSolver:
         self.mumps = pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
         if self.mumps:
             pc.setFactorSetUpSolverType()
-            pc.getFactorMatrix().setMumpsIcntl(24, 1)
+            factor = pc.getFactorMatrix()
+            factor.setMumpsIcntl(24, 1)  # null-pivot detection: count floppy modes
+            # workspace +100 % over the analysis estimate (MUMPS default +20 %): near a
+            # mechanism (k_t/k_n -> 0) delayed pivots can exhaust the default (INFOG(1) = -9)
+            factor.setMumpsIcntl(14, MUMPS_WORKSPACE_PERCENT)
         self.ksp.setUp()
         self.setup_s = time.perf_counter() - t0
         self.floppy_modes = pc.getFactorMatrix().getMumpsInfog(28) if self.mumps else None
@@ -115,8 +121,14 @@ class GlobalSolver:
         b.destroy()
         reason = self.ksp.getConvergedReason()
         if reason <= 0:
+            detail = ""
+            if self.mumps:
+                factor = self.ksp.getPC().getFactorMatrix()
+                detail = (f"; MUMPS INFOG(1) = {factor.getMumpsInfog(1)}, INFOG(2) = "
+                          f"{factor.getMumpsInfog(2)} (see the MUMPS users' guide, section "
+                          f"'Error diagnostics'; -9 or -8: raise -granfem_global_mat_mumps_icntl_14)")
             raise SolverError(f"global KSP ({self.options}) did not converge: reason {reason} "
-                              f"after {self.ksp.getIterationNumber()} iterations")
+                              f"after {self.ksp.getIterationNumber()} iterations{detail}")
         remove_mean_translation(x, self.system.layout)
         return x, self.ksp.getIterationNumber()
 
