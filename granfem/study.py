@@ -239,9 +239,6 @@ def run_subassembly(scene, system, ratio, exact, log, out_dir) -> list[dict]:
                                     system, prediction.fields, forces, prediction.point_data)
             for vec in prediction.fields.values():
                 vec.destroy()
-            log(f"  kt/kn = {ratio:g}  subassembly m = {order} ({stiffness}): "
-                f"K/kn = {response.stress_based.K / kn:.6g}, G/kn = "
-                f"{response.stress_based.G / kn:.6g} (stress)  [{wall:.2f} s]")
     return records
 
 
@@ -296,10 +293,12 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
             rec["wall_s"] = float(wall)
         new = comm.bcast(new, root=0)
         for rec in new:
-            if rec["method"] != "subassembly":
-                pred = f" ({rec['predictor']})" if rec["predictor"] else ""
-                log(f"  {rec['method']:<17}{pred:<9} K/kn = {rec['K']:.6g}  G/kn = {rec['G']:.6g}"
-                    f"  [{rec['wall_s']:.2f} s]")
+            label = rec["method"]
+            if rec["method"] == "subassembly":
+                label += f" m={rec['order']} {rec['stiffness']}"
+            pred = f" ({rec['predictor']})" if rec["predictor"] else ""
+            log(f"  {label:<27}{pred:<9} K/kn = {rec['K']:.6g}  G/kn = {rec['G']:.6g}"
+                f"  [{rec['wall_s']:.2f} s]")
         records += new
         records.sort(key=lambda r: tuple(str(x) for x in record_key(r)))
         meta = metadata(scene, network, comm, log)
