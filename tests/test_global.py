@@ -177,3 +177,23 @@ def test_non_converging_solve_is_an_error(network_case):
     with pytest.raises(SolverError, match="did not converge"):
         solve_global(system, options={"ksp_type": "cg", "pc_type": "none", "ksp_max_it": "3"})
     system.destroy()
+
+
+def test_mumps_workspace_is_enlarged_when_it_runs_out(monkeypatch):
+    """Near a mechanism (kt/kn = 1e-8, Gamma = 3.53) a tight workspace makes MUMPS fail with
+    INFOG(1) = -9; the solver enlarges ICNTL(14) and refactorises instead of failing."""
+    from pathlib import Path
+
+    import granfem.solvers.global_solve as global_solve
+    from granfem.packing.io import read_packing
+
+    path = Path(__file__).resolve().parents[1] / "inputs" / "packing_G353_N2000.h5"
+    system = GlobalSystem(build_network(read_packing(path)), ContactLaw(1.0, 1e-8),
+                          MPI.COMM_WORLD)
+    monkeypatch.setattr(global_solve, "MUMPS_WORKSPACE_PERCENT", 1)
+    solver = global_solve.GlobalSolver(system)
+    assert solver.workspace_percent > 1 and solver.infog(1) == 0
+    x, _ = solver.solve(LOADINGS["K"])
+    x.destroy()
+    solver.destroy()
+    system.destroy()

@@ -34,7 +34,8 @@ from granfem.solvers.system import GlobalSystem
 
 PREFIX = "granfem_global_"
 DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14), unless the options set it
+MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
+MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
 
 
 @dataclass
@@ -93,23 +94,38 @@ class GlobalSolver:
         diag.destroy()
         self.matrix.zeroRowsColumns(mine, diag=scale)
         self._pinned_mine = mine
-        self.ksp = PETSc.KSP().create(comm=system.comm)
+        self.workspace_percent = MUMPS_WORKSPACE_PERCENT
+        self._factorise(options or {})
+        # near a mechanism (k_t/k_n -> 0) the null and delayed pivots can exhaust MUMPS's
+        # workspace estimate (INFOG(1) = -8 or -9, which depends on the pivot sequence): the
+        # MUMPS guide's remedy is a larger ICNTL(14); retried up to MUMPS_WORKSPACE_RETRIES times
+        for _ in range(MUMPS_WORKSPACE_RETRIES):
+            if not (self.mumps and self.infog(1) in (-8, -9)):
+                break
+            self.ksp.destroy()
+            self.workspace_percent = max(4 * self.workspace_percent, 20)
+            self._factorise(options or {})
+        self.setup_s = time.perf_counter() - t0
+        self.floppy_modes = self.infog(28) if self.mumps else None
+
+    def _factorise(self, options: dict):
+        self.ksp = PETSc.KSP().create(comm=self.system.comm)
         self.ksp.setOptionsPrefix(PREFIX)
         self.ksp.setOperators(self.matrix)
-        self.options = apply_options(self.ksp, options or {})
+        self.options = apply_options(self.ksp, options)
         self.ksp.setErrorIfNotConverged(False)
         pc = self.ksp.getPC()
         self.mumps = pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
         if self.mumps:
             pc.setFactorSetUpSolverType()
             factor = pc.getFactorMatrix()
-            factor.setMumpsIcntl(24, 1)  # null-pivot detection: count floppy modes
-            # workspace +100 % over the analysis estimate (MUMPS default +20 %): near a
-            # mechanism (k_t/k_n -> 0) delayed pivots can exhaust the default (INFOG(1) = -9)
-            factor.setMumpsIcntl(14, MUMPS_WORKSPACE_PERCENT)
+            factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
+            factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
         self.ksp.setUp()
-        self.setup_s = time.perf_counter() - t0
-        self.floppy_modes = pc.getFactorMatrix().getMumpsInfog(28) if self.mumps else None
+
+    def infog(self, i: int) -> int:
+        """MUMPS's global information INFOG(i) of the factorisation."""
+        return self.ksp.getPC().getFactorMatrix().getMumpsInfog(i)
 
     def solve(self, alpha) -> tuple[PETSc.Vec, int]:
         """Zero-mean fluctuation field for the displacement gradient ``alpha``."""
@@ -123,10 +139,9 @@ class GlobalSolver:
         if reason <= 0:
             detail = ""
             if self.mumps:
-                factor = self.ksp.getPC().getFactorMatrix()
-                detail = (f"; MUMPS INFOG(1) = {factor.getMumpsInfog(1)}, INFOG(2) = "
-                          f"{factor.getMumpsInfog(2)} (see the MUMPS users' guide, section "
-                          f"'Error diagnostics'; -9 or -8: raise -granfem_global_mat_mumps_icntl_14)")
+                detail = (f"; MUMPS INFOG(1) = {self.infog(1)}, INFOG(2) = {self.infog(2)} "
+                          f"with ICNTL(14) = {self.workspace_percent} (MUMPS users' guide, "
+                          f"'Error diagnostics')")
             raise SolverError(f"global KSP ({self.options}) did not converge: reason {reason} "
                               f"after {self.ksp.getIterationNumber()} iterations{detail}")
         remove_mean_translation(x, self.system.layout)
