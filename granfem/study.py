@@ -214,10 +214,11 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
 
 def run_subassembly(scene, system, ratio, exact, log, out_dir) -> list[dict]:
     """Section 3 predictions: every requested order and stiffness variant."""
-    from granfem.solvers.subassembly import predict
+    from granfem.solvers.subassembly import load_kernels, predict
 
     an, kn = scene["analysis"], scene["contact"]["kn"]
     records = []
+    load_kernels()  # once per process (numba's disk cache): not any order's own time
     for order in an["orders"]:
         for stiffness in an["stiffness"]:
             prediction = predict(system, order, stiffness=stiffness, singular=an["singular"],
