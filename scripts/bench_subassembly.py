@@ -8,6 +8,8 @@
     # 1 rank vs 2 ranks within one run (same machine load for both)
     OMPI_MCA_mpi_yield_when_idle=1 mpiexec -n 2 python scripts/bench_subassembly.py scaling \
         --kt 0.5 --orders 2 4 6
+    # Section 5.4: unfiltered + pseudo-inverse vs filtered
+    python scripts/bench_subassembly.py filtering --packing inputs/packing_G353_N2000.h5
     # error-versus-time plot from the JSON files written by ``run``
     python scripts/bench_subassembly.py plot scripts/results/subassembly_*.json --out plot.png
     # the dense-kernel comparison behind the design choice (serial)
@@ -97,6 +99,17 @@ def run(args):
         rows.append({"kt_over_kn": kt, "method": "global", "order": None, "wall_s": g_wall,
                      "K": exact.K, "G": exact.G})
         say(f"kt/kn={kt:g} global: {g_wall:.3f} s  K={exact.K:.6g} G={exact.G:.6g}")
+        COMM.Barrier()
+        t = time.perf_counter()
+        affine = evaluate(system, {"K": None, "G": None})  # uniform strain, actual contacts
+        mf_wall = COMM.allreduce(time.perf_counter() - t, op=MPI.MAX)
+        s, e = affine.stress_based, affine.energy_based
+        rows.append({"kt_over_kn": kt, "method": "mean_field", "order": None, "wall_s": mf_wall,
+                     "N_avg": 0.0, "err_K_stress": rel(s.K, exact.K),
+                     "err_G_stress": rel(s.G, exact.G), "err_K_energy": rel(e.K, exact.K),
+                     "err_G_energy": rel(e.G, exact.G)})
+        say(f"  mean field: {mf_wall:.3f} s err K {rel(s.K, exact.K):.2%} "
+            f"G {rel(s.G, exact.G):.2%}")
         for order in args.orders:
             COMM.Barrier()
             pred = predict(system, order, stiffness=args.stiffness, singular=args.singular,
@@ -146,7 +159,8 @@ def table(rows, ranks):
         if r["method"] == "global":
             lines.append(f"| {r['kt_over_kn']:g} | global | | | {r['wall_s']:.3f} | 0 | 0 | 0 | 0 |")
         else:
-            lines.append(f"| {r['kt_over_kn']:g} | subassembly | {r['order']} | {r['N_avg']:.1f} "
+            lines.append(f"| {r['kt_over_kn']:g} | {r['method']} | {r['order'] or ''} | "
+                         f"{r['N_avg']:.1f} "
                          f"| {r['wall_s']:.3f} | {r['err_K_stress']:.2%} | {r['err_G_stress']:.2%}"
                          f" | {r['err_K_energy']:.2%} | {r['err_G_energy']:.2%} |")
     return "\n".join(lines)
@@ -207,6 +221,38 @@ def scaling(args):
         COMM.Barrier()
 
 
+def filtering(args):
+    """Section 5.4: all contacts + pseudo-inverse against the filtered network (Section 4)."""
+    warm_up()
+    packing = read_packing(args.packing)
+    nets = {"filtered": build_network(packing, filtering=True),
+            "unfiltered": build_network(packing, filtering=False)}
+    say(f"# {args.packing}: filtered {nets['filtered'].n_contacts} contacts / "
+        f"{nets['filtered'].n_nodes} particles, unfiltered {nets['unfiltered'].n_contacts} / "
+        f"{nets['unfiltered'].n_nodes}; pinv rcond = {args.rcond:g}")
+    say("| kt/kn | m | dK stress | dG stress | dK energy | dG energy | discarded modes |")
+    say("|---|---|---|---|---|---|---|")
+    for kt in args.kt:
+        systems = {k: GlobalSystem(v, ContactLaw(1.0, kt), COMM) for k, v in nets.items()}
+        exact = {k: evaluate(s, solve_global(s, loadings=("K", "G")).fields).stress_based
+                 for k, s in systems.items()}
+        say(f"| {kt:g} | exact | {exact['unfiltered'].K / exact['filtered'].K - 1:+.3%} | "
+            f"{exact['unfiltered'].G / exact['filtered'].G - 1:+.3%} | | | |")
+        for order in args.orders:
+            a = evaluate(systems["filtered"], predict(systems["filtered"], order,
+                                                      diagnostics=False).fields)
+            pu = predict(systems["unfiltered"], order, singular="pinv", rcond=args.rcond,
+                         diagnostics=False)
+            b = evaluate(systems["unfiltered"], pu.fields)
+            say(f"| {kt:g} | {order} | {b.stress_based.K / a.stress_based.K - 1:+.3%} | "
+                f"{b.stress_based.G / a.stress_based.G - 1:+.3%} | "
+                f"{b.energy_based.K / a.energy_based.K - 1:+.3%} | "
+                f"{b.energy_based.G / a.energy_based.G - 1:+.3%} | "
+                f"{pu.diagnostics['patches']['discarded_modes']} |")
+        for s in systems.values():
+            s.destroy()
+
+
 def plot(args):
     import matplotlib
 
@@ -219,7 +265,9 @@ def plot(args):
         ranks = data["meta"]["ranks"]
         rows = data["rows"]
         for kt in sorted({r["kt_over_kn"] for r in rows}):
-            sub = [r for r in rows if r["kt_over_kn"] == kt and r["method"] == "subassembly"]
+            # the mean field (order 0 on the plot) then the orders m = 1, 2, ...
+            sub = [r for r in rows if r["kt_over_kn"] == kt
+                   and r["method"] in ("mean_field", "subassembly")]
             glob = [r for r in rows if r["kt_over_kn"] == kt and r["method"] == "global"]
             for ax, pred in zip(axes, ("stress", "energy")):
                 t = [r["wall_s"] for r in sub]
@@ -227,12 +275,12 @@ def plot(args):
                 line, = ax.loglog(t, err, "o-" if ranks == 2 else "s--",
                                   label=f"kt/kn={kt:g}, {ranks} rk")
                 for r, x, y in zip(sub, t, err):
-                    ax.annotate(str(r["order"]), (x, y), fontsize=7)
+                    ax.annotate(str(r["order"] or 0), (x, y), fontsize=7)
                 if glob:
                     ax.axvline(glob[0]["wall_s"], color=line.get_color(), lw=0.6, ls=":")
     for ax, pred in zip(axes, ("stress", "energy")):
         ax.set_xlabel("wall time [s] (dotted: global solve)")
-        ax.set_title(f"{pred}-based prediction (point labels: order m)")
+        ax.set_title(f"{pred}-based prediction (labels: order m, 0 = mean field)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("max(|K/K_exact - 1|, |G/G_exact - 1|)")
     axes[1].legend(fontsize=7)
@@ -309,14 +357,17 @@ def main():
     p.add_argument("--tile", type=int, default=5)
     p.add_argument("--orders", type=int, nargs="+", default=[2, 4, 6])
     p.add_argument("--repeat", type=int, default=3)
+    p = sub.add_parser("filtering", parents=[common])
+    p.add_argument("--orders", type=int, nargs="+", default=[1, 2, 3, 4])
+    p.add_argument("--rcond", type=float, default=1e-10)
     p = sub.add_parser("plot")
     p.add_argument("files", nargs="+")
     p.add_argument("--out", default=str(HERE / "results/subassembly_error_vs_time.png"))
     p = sub.add_parser("kernels")
     p.add_argument("--sizes", type=int, nargs="+", default=[15, 45, 90, 225, 435])
     args = parser.parse_args()
-    {"run": run, "growth": growth, "scaling": scaling, "plot": plot,
-     "kernels": kernels}[args.command](args)
+    {"run": run, "growth": growth, "scaling": scaling, "filtering": filtering,
+     "plot": plot, "kernels": kernels}[args.command](args)
 
 
 if __name__ == "__main__":
