@@ -28,8 +28,9 @@ from granfem.moduli import LOADINGS, evaluate  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.lattice import perturbed_lattice  # noqa: E402
 from granfem.packing.tiling import tile  # noqa: E402
-from granfem.solvers.global_solve import GlobalSolver  # noqa: E402
+from granfem.solvers.global_solve import DEFAULTS, MUMPS_ORDERING, GlobalSolver  # noqa: E402
 from granfem.solvers.system import ContactLaw, GlobalSystem  # noqa: E402
+from granfem.solvers.threads import blas_threads, threads_per_rank  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,14 +44,18 @@ def wall(comm, fn):
 
 
 def bare_factorisation(matrix):
-    """MUMPS LU of the same matrix through a plain KSP: the floor for our factorisation."""
+    """The same MUMPS factorisation (type, ordering, BLAS threads) through a plain KSP,
+    without granfem's set-up around it: the floor for our factorisation."""
     ksp = PETSc.KSP().create(comm=matrix.getComm())
     ksp.setOperators(matrix)
     ksp.setType("preonly")
     pc = ksp.getPC()
-    pc.setType("lu")
+    pc.setType(DEFAULTS["pc_type"])
     pc.setFactorSolverType("mumps")
-    ksp.setUp()
+    pc.setFactorSetUpSolverType()
+    pc.getFactorMatrix().setMumpsIcntl(7, MUMPS_ORDERING)
+    with blas_threads(threads_per_rank(matrix.getComm().tompi4py())):
+        ksp.setUp()
     ksp.destroy()
 
 

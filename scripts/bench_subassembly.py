@@ -263,6 +263,7 @@ def plot(args):
     for path in args.files:
         data = json.loads(Path(path).read_text())
         ranks = data["meta"]["ranks"]
+        name = Path(data["meta"]["packing"]).stem.replace("packing_", "")
         rows = data["rows"]
         for kt in sorted({r["kt_over_kn"] for r in rows}):
             # the mean field (order 0 on the plot) then the orders m = 1, 2, ...
@@ -273,7 +274,7 @@ def plot(args):
                 t = [r["wall_s"] for r in sub]
                 err = [max(r[f"err_K_{pred}"], r[f"err_G_{pred}"]) for r in sub]
                 line, = ax.loglog(t, err, "o-" if ranks == 2 else "s--",
-                                  label=f"kt/kn={kt:g}, {ranks} rk")
+                                  label=f"{name} kt/kn={kt:g}, {ranks} rk")
                 for r, x, y in zip(sub, t, err):
                     ax.annotate(str(r["order"] or 0), (x, y), fontsize=7)
                 if glob:
@@ -293,12 +294,13 @@ def plot(args):
 def kernels(args):
     """Dense SPD solves of patch-like size: the kernel used vs numpy's stacked solvers."""
     from granfem.solvers import subassembly as sa
+    from granfem.solvers.threads import blas_threads
 
     rng = np.random.default_rng(0)
     print("| n (DOFs) | kernel dpotrf+sweeps us | numpy stacked solve us | numpy stacked "
           "cholesky us | numpy stacked eigvalsh us |")
     print("|---|---|---|---|---|")
-    with sa.single_threaded_blas():
+    with blas_threads(1):
         for n in args.sizes:
             k = n // 3
             batch = max(50, int(3e7 / n**3))

@@ -8,10 +8,13 @@ iterative, and costs nothing; the solution is then shifted to zero mean translat
 (Eq. 10: fluctuations average to zero), which changes no relative displacement. Which
 particle is pinned does not change the moduli (tested).
 
-The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + LU by MUMPS
-with null-pivot detection (ICNTL(24) = 1), one factorisation for all loadings. (MUMPS
-Cholesky, ``-granfem_global_pc_type cholesky``, is ~15 % faster but failed to factor a
-sub-isostatic network at k_t/k_n = 1e-8 on 2 ranks, where LU succeeds.) Anything
+The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + MUMPS
+Cholesky (LDL^T, symmetric) with the AMF ordering and null-pivot detection (ICNTL(24) =
+1), one factorisation for all loadings, one BLAS thread per core share of each rank.
+Measured on 50,000 disks, 2 ranks (scripts/bench_global.py): 1.4 s against 2.0 s for LU
+with the default ordering; near a mechanism (k_t/k_n = 1e-8, Gamma = 3.53) its residual
+is the smaller of the two. An earlier failure of Cholesky there was MUMPS running out of
+workspace (INFOG(1) = -9), now met by refactorising with more (below). Anything
 can be overridden on the command line or in the scene, e.g.
 ``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP that does not
 converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) flag a
@@ -31,9 +34,11 @@ from petsc4py import PETSc
 from granfem.errors import SolverError
 from granfem.moduli import LOADINGS, contact_forces
 from granfem.solvers.system import GlobalSystem
+from granfem.solvers.threads import blas_threads, threads_per_rank
 
 PREFIX = "granfem_global_"
-DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
+MUMPS_ORDERING = 2  # ICNTL(7): AMF (this MUMPS has no METIS/SCOTCH; AMF fills less than PORD)
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
 MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
 
@@ -95,6 +100,8 @@ class GlobalSolver:
         self.matrix.zeroRowsColumns(mine, diag=scale)
         self._pinned_mine = mine
         self.workspace_percent = MUMPS_WORKSPACE_PERCENT
+        # one share of the cores per rank: BLAS threads of several ranks must not contend
+        self.blas_threads = threads_per_rank(system.comm)
         self._factorise(options or {})
         # near a mechanism (k_t/k_n -> 0) the null and delayed pivots can exhaust MUMPS's
         # workspace estimate (INFOG(1) = -8 or -9, which depends on the pivot sequence): the
@@ -121,7 +128,9 @@ class GlobalSolver:
             factor = pc.getFactorMatrix()
             factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
             factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
-        self.ksp.setUp()
+            factor.setMumpsIcntl(7, MUMPS_ORDERING)
+        with blas_threads(self.blas_threads):
+            self.ksp.setUp()
 
     def infog(self, i: int) -> int:
         """MUMPS's global information INFOG(i) of the factorisation."""
@@ -133,7 +142,8 @@ class GlobalSolver:
         b.setValues(self._pinned_mine, np.zeros(len(self._pinned_mine)))
         b.assemble()
         x = b.duplicate()
-        self.ksp.solve(b, x)
+        with blas_threads(self.blas_threads):
+            self.ksp.solve(b, x)
         b.destroy()
         reason = self.ksp.getConvergedReason()
         if reason <= 0:

@@ -56,8 +56,6 @@ non-rattlers) over the same contacts; the right-hand side stays the local affine
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import time
 from dataclasses import dataclass, field
 
@@ -71,6 +69,7 @@ from petsc4py import PETSc
 from granfem.model.element import average_element_matrix
 from granfem.model.neighbourhood import adjacency, hop_sets
 from granfem.moduli import LOADINGS
+from granfem.solvers.threads import blas_threads
 
 STIFFNESS = ("local", "average")
 KERNELS = {"dense": 0, "rings": 3}  # the Cholesky of singular="filter"
@@ -98,38 +97,6 @@ ensure_lapack()
 _potrf = types.ExternalFunction("numba_xxpotrf", types.intc(
     types.char, types.char, types.intp, types.CPointer(types.float64), types.intp))
 _KIND_D, _UPLO_L = 100, 76  # 'd', 'L' (Fortran): A = U^T U with U upper in C order
-
-
-def _openblas():
-    """The OpenBLAS already loaded in this process (numpy's/scipy's), or None."""
-    try:
-        with open("/proc/self/maps") as maps:
-            paths = {line.split()[-1] for line in maps if "openblas" in line and "/" in line}
-    except OSError:
-        return None
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-            lib.openblas_get_num_threads.restype = ctypes.c_int
-            return lib
-        except (OSError, AttributeError):
-            continue
-    return None
-
-
-@contextlib.contextmanager
-def single_threaded_blas():
-    """Hold OpenBLAS to one thread (restored afterwards): small dense solves, one per rank."""
-    lib = _openblas()
-    if lib is None:
-        yield
-        return
-    before = lib.openblas_get_num_threads()
-    lib.openblas_set_num_threads(1)
-    try:
-        yield
-    finally:
-        lib.openblas_set_num_threads(before)
 
 
 # -- the patch kernel --------------------------------------------------------------------
@@ -491,7 +458,7 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {tuple(KERNELS)}, got {kernel!r}")
     mode = 1 if singular == "pinv" else KERNELS[kernel]
-    with single_threaded_blas():
+    with blas_threads(1):
         _solve_patches(hs.ptr, patch_nodes, hs.hops, hs.n_outer, d, *part.csr, part.rhs, mode,
                        float(rcond), out, status, discarded, lam_max, lam_min, int(ring_min))
     fields = {}
@@ -570,7 +537,7 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
         if mode != 1:
             # eigenvalues of every patch (the Cholesky pass does not give them)
             dummy_out = np.zeros_like(out)
-            with single_threaded_blas():
+            with blas_threads(1):
                 _solve_patches(hs.ptr, patch_nodes, hs.hops, hs.n_outer, d, *part.csr, part.rhs, 2,
                                float(rcond), dummy_out, np.zeros(n_patch, dtype=np.int64),
                                np.zeros(n_patch, dtype=np.int64), lam_max, lam_min, 0)

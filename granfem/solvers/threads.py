@@ -1,0 +1,52 @@
+"""BLAS threads per MPI rank.
+
+Debian's OpenBLAS (the one numpy, MUMPS and numba's LAPACK calls share in this process)
+starts one thread per core. Two ranks on two cores then run four BLAS threads and the
+dense kernels of MUMPS's factorisation slow down instead of speeding up (measured in
+scripts/bench_global.py). ``blas_threads`` holds OpenBLAS to a given count for a block of
+work and restores it afterwards; ``threads_per_rank`` is the share of the cores one rank
+of a communicator should use.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+
+
+def _openblas():
+    """The OpenBLAS already loaded in this process, or None (another BLAS: left alone)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "openblas" in line and "/" in line}
+    except OSError:
+        return None
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+            lib.openblas_get_num_threads.restype = ctypes.c_int
+            return lib
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+def threads_per_rank(comm) -> int:
+    """Cores per rank when the ranks of ``comm`` share this machine's cores."""
+    return max(1, (os.cpu_count() or 1) // comm.Get_size())
+
+
+@contextlib.contextmanager
+def blas_threads(count: int):
+    """Hold OpenBLAS to ``count`` threads inside the block."""
+    lib = _openblas()
+    if lib is None:
+        yield
+        return
+    before = lib.openblas_get_num_threads()
+    lib.openblas_set_num_threads(int(count))
+    try:
+        yield
+    finally:
+        lib.openblas_set_num_threads(before)
