@@ -50,7 +50,7 @@ class Solution:
     fields: dict                       # loading -> PETSc Vec (zero-mean fluctuations)
     residual_force: dict               # loading -> max |resultant force| / mean |f_n|
     residual_moment: dict              # loading -> max |moment| / (mean |f_n| R-bar)
-    floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS LU)
+    floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS factorisation)
     iterations: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
