@@ -263,8 +263,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
     out_dir = Path(scene["output"]["dir"])
     network = build_network(load_packing(scene, comm), filtering=scene["packing"]["filter"])
     stats = network.statistics()
-    source = scene["packing"]["file"] or network.packing.source
-    log(f"granfem {granfem.__version__} on {comm.Get_size()} rank(s): {source}")
+    log(f"granfem {granfem.__version__} on {comm.Get_size()} rank(s): {network.packing.source}")
     log(f"  {stats['particles']} particles ({stats['particles_in_file'] - stats['particles']} "
         f"rattlers or filtered out), {stats['contacts']} contacts, Gamma = "
         f"{stats['coordination']:.4f}, eta = {stats['packing_fraction']:.4f}")

@@ -99,10 +99,11 @@ class GlobalSolver:
         diag.destroy()
         self.matrix.zeroRowsColumns(mine, diag=scale)
         self._pinned_mine = mine
+        options = options or {}
         self.workspace_percent = MUMPS_WORKSPACE_PERCENT
         # one share of the cores per rank: BLAS threads of several ranks must not contend
         self.blas_threads = threads_per_rank(system.comm)
-        self._factorise(options or {})
+        self._factorise(options)
         # near a mechanism (k_t/k_n -> 0) the null and delayed pivots can exhaust MUMPS's
         # workspace estimate (INFOG(1) = -8 or -9, which depends on the pivot sequence): the
         # MUMPS guide's remedy is a larger ICNTL(14); retried up to MUMPS_WORKSPACE_RETRIES times
@@ -111,7 +112,7 @@ class GlobalSolver:
                 break
             self.ksp.destroy()
             self.workspace_percent = max(4 * self.workspace_percent, 20)
-            self._factorise(options or {})
+            self._factorise(options)
         self.setup_s = time.perf_counter() - t0
         self.floppy_modes = self.infog(28) if self.mumps else None
 

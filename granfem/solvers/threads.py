@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import os
 
 
+@functools.cache
 def _openblas():
-    """The OpenBLAS already loaded in this process, or None (another BLAS: left alone)."""
+    """The OpenBLAS already loaded in this process (numpy's, loaded on import), or None
+    (another BLAS: left alone). Looked up once: it is called around every solve."""
     try:
         with open("/proc/self/maps") as maps:
             paths = {line.split()[-1] for line in maps if "openblas" in line and "/" in line}
