@@ -1,5 +1,6 @@
 """Relaxation of a frictionless jammed packing to static equilibrium: fixed box against a
-pressure servo on the box (the measurement behind the next step for issue 3's G408 speed).
+pressure servo on the box (why the generator's fixed-box search is slow near jamming, and
+what could finish it faster).
 
 The shipped (static) packing is compressed affinely by ``--frac`` in packing fraction and
 relaxed with FIRE (uniform masses, as in granfem.packing.generate) until
