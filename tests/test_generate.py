@@ -91,6 +91,22 @@ def test_shipped_small_packing_statistics(name):
     check_shipped(INPUTS / f"packing_{name}_N2000.h5", 2000)
 
 
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_shipped_small_packing_is_what_the_generator_makes(name, comm):
+    """Regenerating a shipped 2,000-disk packing from its stored parameters gives it again,
+    bit for bit: the files are the code's, and a change to the DEM or the protocols that
+    alters what a preset makes cannot pass unnoticed."""
+    if comm.size > 1:
+        pytest.skip("the DEM is serial: one rank's run covers it")
+    shipped = read_packing(INPUTS / f"packing_{name}_N2000.h5")
+    again = generate(shipped.attrs["params"], progress=False)
+    assert again.attrs["steps"] == shipped.attrs["steps"]
+    assert np.array_equal(again.x, shipped.x) and np.array_equal(again.box, shipped.box)
+    assert np.array_equal(again.contacts, shipped.contacts)
+    assert np.array_equal(again.extra["fn"], shipped.extra["fn"])
+    assert np.array_equal(again.extra["ft"], shipped.extra["ft"])
+
+
 @pytest.mark.paper
 @pytest.mark.parametrize("name", sorted(PAPER))
 def test_shipped_paper_scale_packing_statistics(name):
@@ -164,3 +180,28 @@ def test_params_validation_and_psd():
     for psd in ("lognormal", "uniform"):
         d = 2 * radii(20000, psd, 1.0, 0.25, seed=0)
         assert abs(d.mean() - 1) < 0.01 and abs(d.std() / d.mean() - 0.25) < 0.01
+
+
+def test_affine_pressure_slope_is_the_fixed_contact_derivative_and_bounds_the_relaxed_one():
+    """dP/deta of an affine rescaling at fixed contacts, against finite differences, and
+    above the slope of the relaxed (static) P(eta): the jammed-branch step of the frictionless
+    search relies on this bound not to overshoot into the unjammed region."""
+    from granfem.packing.generate import _make_dem, _relax, _scale_to, affine_pressure_slope
+
+    packing = read_packing(INPUTS / "packing_G408_N2000.h5")
+    p = packing.attrs["params"]
+    dem = _make_dem(p, packing.x, packing.r, packing.box)
+    eta0, P0 = dem.packing_fraction(), dem.pressure
+    slope = affine_pressure_slope(dem)
+    # compression keeps every contact (decompression opens the ones with ~zero overlap)
+    contacts = dem.n_contacts_now()
+    h = 1e-9 * eta0
+    _scale_to(dem, eta0 + h)
+    assert dem.n_contacts_now() == contacts
+    assert abs((dem.pressure - P0) / h / slope - 1) < 1e-5
+    # relaxed: compress by 0.1 % and relax to the generator's tolerance at fixed box
+    _scale_to(dem, eta0 * 1.001)
+    _relax(dem, p, progress=lambda *a, **k: None)
+    assert dem.stop_reason == "converged"
+    relaxed = (dem.pressure - P0) / (dem.packing_fraction() - eta0)
+    assert 0.3 * slope < relaxed < slope

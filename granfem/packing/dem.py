@@ -37,14 +37,19 @@ from numba import njit
 # ---------------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _wrap_one(x, i, box):
+    for a in range(2):
+        if x[i, a] < 0.0 or x[i, a] >= box[a]:
+            x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
+            if x[i, a] >= box[a]:
+                x[i, a] = 0.0
+
+
 @njit(cache=True)
 def _wrap(x, box):
     for i in range(x.shape[0]):
-        for a in range(2):
-            if x[i, a] < 0.0 or x[i, a] >= box[a]:
-                x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
-                if x[i, a] >= box[a]:
-                    x[i, a] = 0.0
+        _wrap_one(x, i, box)
 
 
 @njit(cache=True)
@@ -131,10 +136,25 @@ def neighbour_pairs(x, r, box, cutoff_extra):
 # ---------------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _nearest_image(d, length):
+    """``d - length * rint(d / length)`` for |d| < 1.5 length (neighbours: |d| << length)."""
+    if d > 0.5 * length:
+        return d - length
+    if d < -0.5 * length:
+        return d + length
+    return d
+
+
 @njit(cache=True)
 def _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
             F, T, fn_out, ft_out, sig):
-    """Contact forces and moments at the current positions; returns the number of contacts."""
+    """Contact forces and moments at the current positions; returns the number of contacts.
+
+    Without tangential springs and damping (kt = 0, zeta = 0: the frictionless generation) a
+    lean loop, without a branch on the overlap (fn = kn max(delta, 0)), leaves the velocities,
+    the tangential springs and the moments alone; the forces are the same to rounding.
+    """
     n = x.shape[0]
     for i in range(n):
         F[i, 0] = 0.0
@@ -145,13 +165,35 @@ def _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_u
     s10 = 0.0
     s11 = 0.0
     nc = 0
+    if kt == 0.0 and zeta == 0.0:
+        for k in range(pi.shape[0]):
+            i = pi[k]
+            j = pj[k]
+            dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+            dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
+            d = math.sqrt(dx * dx + dy * dy)
+            delta = r[i] + r[j] - d
+            fn = kn * delta if delta > 0.0 else 0.0
+            c = fn / d
+            fx = -c * dx
+            fy = -c * dy
+            fn_out[k] = fn
+            F[i, 0] += fx
+            F[i, 1] += fy
+            F[j, 0] -= fx
+            F[j, 1] -= fy
+            s00 += fx * dx
+            s01 += fx * dy
+            s10 += fy * dx
+            s11 += fy * dy
+            nc += delta > 0.0
+        _store_stress(sig, s00, s01, s10, s11, box)
+        return nc
     for k in range(pi.shape[0]):
         i = pi[k]
         j = pj[k]
-        dx = x[j, 0] - x[i, 0]
-        dy = x[j, 1] - x[i, 1]
-        dx -= box[0] * np.rint(dx / box[0])
-        dy -= box[1] * np.rint(dy / box[1])
+        dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+        dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
         rs = r[i] + r[j]
         d2 = dx * dx + dy * dy
         if d2 >= rs * rs:
@@ -202,12 +244,18 @@ def _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_u
         s10 += fy * dx
         s11 += fy * dy
         nc += 1
+    _store_stress(sig, s00, s01, s10, s11, box)
+    return nc
+
+
+@njit(cache=True, inline="always")
+def _store_stress(sig, s00, s01, s10, s11, box):
+    """Eq. 2: sigma_ab = (1/A) sum_c f_a l_b."""
     area = box[0] * box[1]
     sig[0, 0] = s00 / area
     sig[0, 1] = s01 / area
     sig[1, 0] = s10 / area
     sig[1, 1] = s11 / area
-    return nc
 
 
 @njit(cache=True)
@@ -257,6 +305,7 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
     n = x.shape[0]
     dt = dt_arr[0]
     cutoff = 2.0 * rmax + skin
+    rotations = kt > 0.0  # without tangential springs no moments act: FIRE skips the spins
     for step in range(nsteps):
         # box rate
         if servo_mode == SERVO_PRESSURE:
@@ -271,7 +320,9 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
         elif servo_mode == SERVO_NONE:
             edot[0] = 0.0
             edot[1] = 0.0
-        # move
+        # move (and the largest displacement since the last rebuild, for the rebuild test)
+        scale_box = edot[0] != 0.0 or edot[1] != 0.0
+        dmax = 0.0
         for i in range(n):
             dxi = v[i, 0] * dt
             dyi = v[i, 1] * dt
@@ -279,20 +330,26 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
             x[i, 1] += dyi
             disp[i, 0] += dxi
             disp[i, 1] += dyi
-        if edot[0] != 0.0 or edot[1] != 0.0:
+            d = disp[i, 0] ** 2 + disp[i, 1] ** 2
+            if d > dmax:
+                dmax = d
+            if not scale_box:
+                _wrap_one(x, i, box)
+        if scale_box:
             for a in range(2):
                 s = 1.0 + edot[a] * dt
                 box[a] *= s
                 for i in range(n):
                     x[i, a] *= s
-        _wrap(x, box)
+            for i in range(n):
+                _wrap_one(x, i, box)
         _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, True,
                 F, T, fn_out, ft_out, sig)
+        # velocities (FIRE: its power with the velocities before the kick, and the norms
+        # of the velocities after it and of the forces)
         pw = 0.0
-        if damp_mode == MODE_FIRE:  # FIRE power with the velocities before the kick
-            for i in range(n):
-                pw += F[i, 0] * v[i, 0] + F[i, 1] * v[i, 1] + T[i] * w[i]
-        # velocities
+        vv = 0.0
+        ff = 0.0
         if damp_mode == MODE_LOCAL:
             for i in range(n):
                 for a in range(2):
@@ -308,24 +365,35 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
                 elif w[i] < 0.0:
                     tq += alpha * abs(T[i])
                 w[i] += tq / inertia[i] * dt
+        elif damp_mode == MODE_FIRE and not rotations:
+            for i in range(n):
+                pw += F[i, 0] * v[i, 0] + F[i, 1] * v[i, 1]
+                v[i, 0] += F[i, 0] / m[i] * dt
+                v[i, 1] += F[i, 1] / m[i] * dt
+                vv += v[i, 0] ** 2 + v[i, 1] ** 2
+                ff += F[i, 0] ** 2 + F[i, 1] ** 2
+        elif damp_mode == MODE_FIRE:
+            for i in range(n):
+                pw += F[i, 0] * v[i, 0] + F[i, 1] * v[i, 1] + T[i] * w[i]
+                v[i, 0] += F[i, 0] / m[i] * dt
+                v[i, 1] += F[i, 1] / m[i] * dt
+                w[i] += T[i] / inertia[i] * dt
+                vv += v[i, 0] ** 2 + v[i, 1] ** 2 + (w[i] * r[i]) ** 2
+                ff += F[i, 0] ** 2 + F[i, 1] ** 2 + (T[i] / r[i]) ** 2
         else:
             for i in range(n):
                 v[i, 0] += F[i, 0] / m[i] * dt
                 v[i, 1] += F[i, 1] / m[i] * dt
                 w[i] += T[i] / inertia[i] * dt
         if damp_mode == MODE_FIRE:
-            vv = 0.0
-            ff = 0.0
-            for i in range(n):
-                vv += v[i, 0] ** 2 + v[i, 1] ** 2 + (w[i] * r[i]) ** 2
-                ff += F[i, 0] ** 2 + F[i, 1] ** 2 + (T[i] / r[i]) ** 2
             if pw > 0.0:
                 a = fire[1]
                 sc = a * math.sqrt(vv) / math.sqrt(ff) if ff > 0.0 else 0.0
                 for i in range(n):
                     v[i, 0] = (1.0 - a) * v[i, 0] + sc * F[i, 0]
                     v[i, 1] = (1.0 - a) * v[i, 1] + sc * F[i, 1]
-                    w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
+                    if rotations:
+                        w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
                 fire[2] += 1.0
                 if fire[2] > 5.0:
                     fire[0] = min(fire[0] * 1.1, fire[3])
@@ -340,11 +408,6 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
                     w[i] = 0.0
             dt = fire[0]
         # rebuild test
-        dmax = 0.0
-        for i in range(n):
-            d = disp[i, 0] ** 2 + disp[i, 1] ** 2
-            if d > dmax:
-                dmax = d
         strain = max(abs(box[0] / box_build[0] - 1.0), abs(box[1] / box_build[1] - 1.0))
         if 2.0 * math.sqrt(dmax) + strain * cutoff * 1.5 > skin:
             dt_arr[0] = dt

@@ -12,9 +12,13 @@ Protocol (both kinds), in units of the mean diameter (1), kn (1) and density (1)
 3. *Static equilibrium at the target pressure*: relaxation at fixed box (FIRE with uniform
    masses) until max |resultant force| / mean normal force <= ``tol`` (and the same for the
    moments divided by the radius); if the relaxed pressure misses the target by more than
-   ``p_tol``, the box is rescaled affinely (bracketing, then regula falsi on the packing
-   fraction, restarting from the nearest relaxed state below) and relaxed again. Stopping is
-   decided on the unbalanced force, never on the pressure alone, so the state is static.
+   ``p_tol``, the box is rescaled affinely and relaxed again: while unjammed, compressions in
+   growing steps; frictional, then bracketing and regula falsi on the packing fraction,
+   always compressing from the densest relaxed state below the target (friction makes the
+   state path-dependent); frictionless, once a state is jammed, steps along its jammed
+   branch P(eta) from that state (the slope: the affine bound, then secants), so that no
+   relaxation lands near the jamming point, where FIRE is slowest. Stopping is decided on
+   the unbalanced force, never on the pressure alone, so the state is static.
 
 Contacts are never deleted: the file holds every geometric contact (overlap > 0) of the final
 state with its forces ``fn`` (> 0, repulsive) and ``ft`` (tangential component of the force
@@ -309,6 +313,45 @@ def _relax(dem: DEM, p, progress, label="", tol=None):
     return dem.steps - s0
 
 
+def affine_pressure_slope(dem: DEM) -> float:
+    """dP/deta of the current frictionless state under the affine rescaling x -> lambda x,
+    at fixed contacts: (sum_c kn |l_c|^2 / (2A) + P) / (2 eta), from P = sum_c fn |l_c| / (2A)
+    with fn = kn (r_p + r_q - |l_c|), A ~ lambda^2 and eta ~ lambda^-2. The relaxed response
+    (particles free to move non-affinely) is softer, so this is an upper bound on the slope
+    of the static P(eta) near the state."""
+    contacts, shift, _, _ = dem.contacts()
+    l = dem.x[contacts[:, 1]] + shift * dem.box - dem.x[contacts[:, 0]]
+    area = dem.box[0] * dem.box[1]
+    return (dem.kn * float(np.sum(l * l)) / (2.0 * area) + dem.pressure) / (2.0 * dem.packing_fraction())
+
+
+def _jammed_branch_estimate(dem: DEM, target: float, history: list, lo, hi) -> float:
+    """Frictionless, from a static jammed state (the last entry of ``history``): the packing
+    fraction with the target pressure on its jammed branch, P ~ P_now + slope (eta - eta_now).
+
+    The slope is the secant to the previous static jammed state, kept within [1/4, 1] of the
+    affine bound (:func:`affine_pressure_slope`), or the bound itself for the first jammed
+    state: the step then never overshoots to first order, so the next state is jammed too
+    and the search approaches the target from the jammed side, never through the slow
+    relaxations near the jamming point. An estimate outside the bracket (lo, hi), if there
+    is one, is replaced by the bracket's midpoint.
+    """
+    now = history[-1]
+    eta, P = now["eta"], now["pressure"]
+    bound = affine_pressure_slope(dem)
+    slope = bound
+    for h in reversed(history[:-1]):
+        if h["static"] and h["pressure"] >= 0.1 * target and h["eta"] != eta:
+            secant = (P - h["pressure"]) / (eta - h["eta"])
+            if secant > 0.0:
+                slope = min(max(secant, 0.25 * bound), bound)
+            break
+    eta_new = eta - (P - target) / slope
+    if lo is not None and hi is not None and not lo["eta"] < eta_new < hi["eta"]:
+        eta_new = 0.5 * (lo["eta"] + hi["eta"])
+    return eta_new
+
+
 def _scale_to(dem: DEM, eta: float):
     s = math.sqrt(dem.packing_fraction() / eta)
     dem.box *= s
@@ -397,7 +440,10 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
             _relax(dem, p, prog, label=" (bracket collapsed)")
             converged = dem.stop_reason == "converged"
             break
-        if lo is not None and hi is not None:
+        if p["protocol"] == "frictionless" and ok_static and P >= 0.1 * target:
+            # jammed: step along the jammed branch, from this state
+            eta_new = _jammed_branch_estimate(dem, target, history, lo, hi)
+        elif lo is not None and hi is not None:
             pl = lo["pressure"]
             f = (target - pl) / (hi["pressure"] - pl)
             f = min(max(f, 0.1), 0.9)
