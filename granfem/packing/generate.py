@@ -16,9 +16,10 @@ Protocol (both kinds), in units of the mean diameter (1), kn (1) and density (1)
    growing steps; frictional, then bracketing and regula falsi on the packing fraction,
    always compressing from the densest relaxed state below the target (friction makes the
    state path-dependent); frictionless, once a state is jammed, steps along its jammed
-   branch P(eta) from that state (the slope: the affine bound, then secants), so that no
-   relaxation lands near the jamming point, where FIRE is slowest. Stopping is decided on
-   the unbalanced force, never on the pressure alone, so the state is static.
+   branch P(eta) from that state (the slope: the affine bound, then secants), rather than
+   interpolating towards an unjammed state and landing near the jamming point, where FIRE
+   is slowest. Stopping is decided on the unbalanced force, never on the pressure alone, so
+   the state is static.
 
 Contacts are never deleted: the file holds every geometric contact (overlap > 0) of the final
 state with its forces ``fn`` (> 0, repulsive) and ``ft`` (tangential component of the force
@@ -329,12 +330,13 @@ def _jammed_branch_estimate(dem: DEM, target: float, history: list, lo, hi) -> f
     """Frictionless, from a static jammed state (the last entry of ``history``): the packing
     fraction with the target pressure on its jammed branch, P ~ P_now + slope (eta - eta_now).
 
-    The slope is the secant to the previous static jammed state, kept within [1/4, 1] of the
-    affine bound (:func:`affine_pressure_slope`), or the bound itself for the first jammed
-    state: the step then never overshoots to first order, so the next state is jammed too
-    and the search approaches the target from the jammed side, never through the slow
-    relaxations near the jamming point. An estimate outside the bracket (lo, hi), if there
-    is one, is replaced by the bracket's midpoint.
+    The slope is the affine bound (:func:`affine_pressure_slope`) for the first jammed state,
+    so that this first step does not overshoot to first order and the next state is jammed
+    too; after that, the secant to the previous static jammed state, kept within [1/4, 1] of
+    the bound. The search thus approaches the target along the jammed branch instead of
+    interpolating between an unjammed and a jammed state, which can land at the jamming
+    point, where FIRE is slowest. An estimate outside the bracket (lo, hi), if there is one,
+    is replaced by the bracket's midpoint.
     """
     now = history[-1]
     eta, P = now["eta"], now["pressure"]
