@@ -52,6 +52,16 @@ def _wrap(x, box):
         _wrap_one(x, i, box)
 
 
+@njit(cache=True, inline="always")
+def _nearest_image(d, length):
+    """``d - length * rint(d / length)`` for |d| < 1.5 length (neighbours: |d| << length)."""
+    if d > 0.5 * length:
+        return d - length
+    if d < -0.5 * length:
+        return d + length
+    return d
+
+
 @njit(cache=True)
 def _cell_pairs(x, r, box, cutoff_extra, out_i, out_j, fill):
     """Count (fill=False) or write (fill=True) the pairs with |l| < r_i + r_j + cutoff_extra."""
@@ -67,10 +77,8 @@ def _cell_pairs(x, r, box, cutoff_extra, out_i, out_j, fill):
     if ncx < 3 or ncy < 3:
         for i in range(n):
             for j in range(i + 1, n):
-                dx = x[j, 0] - x[i, 0]
-                dy = x[j, 1] - x[i, 1]
-                dx -= box[0] * np.rint(dx / box[0])
-                dy -= box[1] * np.rint(dy / box[1])
+                dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+                dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
                 rc = r[i] + r[j] + cutoff_extra
                 if dx * dx + dy * dy < rc * rc:
                     if fill:
@@ -97,10 +105,8 @@ def _cell_pairs(x, r, box, cutoff_extra, out_i, out_j, fill):
                 while i >= 0:
                     j = head[c2] if o > 0 else nxt[i]
                     while j >= 0:
-                        dx = x[j, 0] - x[i, 0]
-                        dy = x[j, 1] - x[i, 1]
-                        dx -= box[0] * np.rint(dx / box[0])
-                        dy -= box[1] * np.rint(dy / box[1])
+                        dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+                        dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
                         rc = r[i] + r[j] + cutoff_extra
                         if dx * dx + dy * dy < rc * rc:
                             if fill:
@@ -134,16 +140,6 @@ def neighbour_pairs(x, r, box, cutoff_extra):
 # ---------------------------------------------------------------------------------------------
 # Forces
 # ---------------------------------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _nearest_image(d, length):
-    """``d - length * rint(d / length)`` for |d| < 1.5 length (neighbours: |d| << length)."""
-    if d > 0.5 * length:
-        return d - length
-    if d < -0.5 * length:
-        return d + length
-    return d
 
 
 @njit(cache=True)
