@@ -205,3 +205,27 @@ def test_affine_pressure_slope_is_the_fixed_contact_derivative_and_bounds_the_re
     assert dem.stop_reason == "converged"
     relaxed = (dem.pressure - P0) / (dem.packing_fraction() - eta0)
     assert 0.3 * slope < relaxed < slope
+
+
+def test_first_jammed_relaxation_near_jamming_is_moved_above_it():
+    """Frictionless search, no jammed state yet: a relaxation still going after
+    ``jam_check_steps`` at a pressure below ``jam_overshoot`` x target has landed just above
+    the jamming point, and the box is compressed by ``jam_bump`` (once); without
+    ``from_above`` (or above that pressure) the box is left alone."""
+    from granfem.packing.generate import _make_dem, _relax, _scale_to, resolve_params
+
+    packing = read_packing(INPUTS / "packing_G408_N2000.h5")
+    p = resolve_params(dict(packing.attrs["params"], tol=1e-12, max_relax_steps=10000,
+                            jam_check_steps=1))
+    quiet = lambda *a, **k: None  # noqa: E731
+    for from_above, overshoot, bumped in ((True, 3.0, True), (False, 3.0, False),
+                                          (True, 0.5, False)):
+        dem = _make_dem(p, packing.x, packing.r, packing.box)
+        _scale_to(dem, dem.packing_fraction() * 1.001)
+        eta = dem.packing_fraction()
+        _relax(dem, dict(p, jam_overshoot=overshoot), quiet, from_above=from_above)
+        assert dem.stop_reason == "steps"  # tol 1e-12: the budget ends every relaxation
+        expected = eta * (1 + p["jam_bump"]) if bumped else eta
+        assert dem.packing_fraction() == pytest.approx(expected, rel=1e-12)
+        if bumped:
+            assert dem.pressure > 3.0 * p["pressure"]  # far above jamming now

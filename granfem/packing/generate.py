@@ -18,8 +18,12 @@ Protocol (both kinds), in units of the mean diameter (1), kn (1) and density (1)
    state path-dependent); frictionless, once a state is jammed, steps along its jammed
    branch P(eta) from that state (the slope: the affine bound, then secants), rather than
    interpolating towards an unjammed state and landing near the jamming point, where FIRE
-   is slowest. Stopping is decided on the unbalanced force, never on the pressure alone, so
-   the state is static.
+   is slowest. The first jammed state itself is kept away from the jamming point: if its
+   relaxation is still going after ``jam_check_steps`` with the pressure below
+   ``jam_overshoot`` x target, the box is compressed by ``jam_bump`` more, so that the target
+   is approached from above (a decompressed static state relaxes fast at the target; one
+   relaxed just above jamming took 264,600 FIRE steps at 50,000 disks). Stopping is decided
+   on the unbalanced force, never on the pressure alone, so the state is static.
 
 Contacts are never deleted: the file holds every geometric contact (overlap > 0) of the final
 state with its forces ``fn`` (> 0, repulsive) and ``ft`` (tangential component of the force
@@ -64,6 +68,7 @@ DEFAULTS = {
     "pressure": 1e-4, "mu": 0.0, "kt_ratio": 0.0, "kn": 1.0, "edot": 1e-3, "eta0": 0.4,
     "alpha": 0.7, "tol": 1e-6, "p_tol": 0.05, "dt_frac": 0.15, "fire_dt_max": 3.0,
     "max_relax_steps": 400000, "max_iterations": 40, "coarse_tol": 1e-3,
+    "jam_check_steps": 10000, "jam_overshoot": 3.0, "jam_bump": 0.01,
 }
 
 
@@ -293,8 +298,16 @@ def _compress(dem: DEM, p, progress):
             raise RuntimeError("compression reached eta 0.95 without the target pressure")
 
 
-def _relax(dem: DEM, p, progress, label="", tol=None):
-    """Relax at fixed box to static equilibrium (FIRE, uniform masses); returns steps used."""
+def _relax(dem: DEM, p, progress, label="", tol=None, from_above=False):
+    """Relax at fixed box to static equilibrium (FIRE, uniform masses); returns steps used.
+
+    ``from_above`` (frictionless, no jammed state found yet): if after ``jam_check_steps``
+    the state is jammed but its pressure is still below ``jam_overshoot`` x target, it has
+    landed just above the jamming point, where FIRE is slowest (critical slowing down: one
+    such relaxation took 264,600 steps at 50,000 disks); the box is then compressed by
+    ``jam_bump`` in packing fraction and the relaxation goes on there, far above jamming,
+    so that the target is approached from above, along the jammed branch.
+    """
     tol = p["tol"] if tol is None else tol
     dem.set_masses(uniform=True)
     dem.v[:] = 0.0
@@ -302,6 +315,7 @@ def _relax(dem: DEM, p, progress, label="", tol=None):
     dem.fire = None
     s0 = dem.steps
     budget = p["max_relax_steps"]
+    checked = not from_above
     while dem.steps - s0 < budget:
         _, ok = dem.run(min(5000, budget - (dem.steps - s0)), damping="fire",
                         fire_dt_max=p["fire_dt_max"] * dem.dt0, check_every=50,
@@ -311,6 +325,14 @@ def _relax(dem: DEM, p, progress, label="", tol=None):
                  f"P {dem.pressure:.3e} residual {res[0]:.1e}")
         if ok or dem.stop_reason == "unjammed":
             break
+        if not checked and dem.steps - s0 >= p["jam_check_steps"]:
+            checked = True
+            if dem.pressure < p["jam_overshoot"] * p["pressure"]:
+                progress(f"relax{label}: P {dem.pressure:.3e} after {dem.steps - s0} steps: "
+                         f"near jamming, compress by {p['jam_bump']:.1%}", force=True)
+                _scale_to(dem, dem.packing_fraction() * (1.0 + p["jam_bump"]))
+                dem.v[:] = 0.0
+                dem.fire = None
     return dem.steps - s0
 
 
@@ -416,7 +438,9 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
     fine = False
     for it in range(len(history), p["max_iterations"]):
         tol_now = p["tol"] if fine else coarse
-        nsteps = _relax(dem, p, prog, label=f" {it}", tol=tol_now)
+        jammed_yet = any(h["static"] and h["pressure"] >= 0.1 * target for h in history)
+        nsteps = _relax(dem, p, prog, label=f" {it}", tol=tol_now,
+                        from_above=p["protocol"] == "frictionless" and not jammed_yet)
         eta, P = dem.packing_fraction(), max(dem.pressure, 0.0)
         ok_static = dem.stop_reason == "converged"
         history.append({"eta": eta, "pressure": P, "steps": nsteps, "static": ok_static,
