@@ -298,6 +298,13 @@ def _compress(dem: DEM, p, progress):
             raise RuntimeError("compression reached eta 0.95 without the target pressure")
 
 
+def _at_rest(dem: DEM):
+    """Stop every particle and reset FIRE (its next run starts from dt0 and alpha0)."""
+    dem.v[:] = 0.0
+    dem.w[:] = 0.0
+    dem.fire = None
+
+
 def _relax(dem: DEM, p, progress, label="", tol=None, from_above=False):
     """Relax at fixed box to static equilibrium (FIRE, uniform masses); returns steps used.
 
@@ -310,9 +317,7 @@ def _relax(dem: DEM, p, progress, label="", tol=None, from_above=False):
     """
     tol = p["tol"] if tol is None else tol
     dem.set_masses(uniform=True)
-    dem.v[:] = 0.0
-    dem.w[:] = 0.0
-    dem.fire = None
+    _at_rest(dem)
     s0 = dem.steps
     budget = p["max_relax_steps"]
     checked = not from_above
@@ -331,8 +336,7 @@ def _relax(dem: DEM, p, progress, label="", tol=None, from_above=False):
                 progress(f"relax{label}: P {dem.pressure:.3e} after {dem.steps - s0} steps: "
                          f"near jamming, compress by {p['jam_bump']:.1%}", force=True)
                 _scale_to(dem, dem.packing_fraction() * (1.0 + p["jam_bump"]))
-                dem.v[:] = 0.0
-                dem.fire = None
+                _at_rest(dem)
     return dem.steps - s0
 
 
@@ -346,6 +350,13 @@ def affine_pressure_slope(dem: DEM) -> float:
     l = dem.x[contacts[:, 1]] + shift * dem.box - dem.x[contacts[:, 0]]
     area = dem.box[0] * dem.box[1]
     return (dem.kn * float(np.sum(l * l)) / (2.0 * area) + dem.pressure) / (2.0 * dem.packing_fraction())
+
+
+def _jammed(entry: dict, target: float) -> bool:
+    """A relaxation of the search history ended static with at least a tenth of the target
+    pressure: the state is on the jammed branch (below that, P is the residual of an
+    unjammed state)."""
+    return entry["static"] and entry["pressure"] >= 0.1 * target
 
 
 def _jammed_branch_estimate(dem: DEM, target: float, history: list, lo, hi) -> float:
@@ -365,7 +376,7 @@ def _jammed_branch_estimate(dem: DEM, target: float, history: list, lo, hi) -> f
     bound = affine_pressure_slope(dem)
     slope = bound
     for h in reversed(history[:-1]):
-        if h["static"] and h["pressure"] >= 0.1 * target and h["eta"] != eta:
+        if _jammed(h, target) and h["eta"] != eta:
             secant = (P - h["pressure"]) / (eta - h["eta"])
             if secant > 0.0:
                 slope = min(max(secant, 0.25 * bound), bound)
@@ -438,7 +449,7 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
     fine = False
     for it in range(len(history), p["max_iterations"]):
         tol_now = p["tol"] if fine else coarse
-        jammed_yet = any(h["static"] and h["pressure"] >= 0.1 * target for h in history)
+        jammed_yet = any(_jammed(h, target) for h in history)
         nsteps = _relax(dem, p, prog, label=f" {it}", tol=tol_now,
                         from_above=p["protocol"] == "frictionless" and not jammed_yet)
         eta, P = dem.packing_fraction(), max(dem.pressure, 0.0)
@@ -466,7 +477,7 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> P
             _relax(dem, p, prog, label=" (bracket collapsed)")
             converged = dem.stop_reason == "converged"
             break
-        if p["protocol"] == "frictionless" and ok_static and P >= 0.1 * target:
+        if p["protocol"] == "frictionless" and _jammed(history[-1], target):
             # jammed: step along the jammed branch, from this state
             eta_new = _jammed_branch_estimate(dem, target, history, lo, hi)
         elif lo is not None and hi is not None:
