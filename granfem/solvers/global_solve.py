@@ -32,6 +32,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from granfem.errors import SolverError
+from granfem.model.equilibrium import residual_parts, section4_residual
 from granfem.moduli import LOADINGS, contact_forces
 from granfem.solvers.system import GlobalSystem
 from granfem.solvers.threads import blas_threads, threads_per_rank
@@ -171,7 +172,7 @@ def remove_mean_translation(x: PETSc.Vec, layout) -> None:
 
 
 def equilibrium_residual(system: GlobalSystem, alpha, field: PETSc.Vec) -> tuple[float, float]:
-    """Section 4's measure: max resultant force / mean |f_n|, max moment / (mean |f_n| R-bar).
+    """Section 4's measure (granfem.model.equilibrium) of the field under ``alpha``.
 
     The generalised force on the nodes is b - K u (b the affine load, K unpinned)."""
     b = system.affine_load(alpha)
@@ -179,18 +180,17 @@ def equilibrium_residual(system: GlobalSystem, alpha, field: PETSc.Vec) -> tuple
     system.matrix.mult(field, r)
     r.aypx(-1.0, b)  # r = b - K u
     res = r.getArray(readonly=True).reshape(-1, system.layout.d)
-    comm = system.comm
-    force = comm.allreduce(float(np.max(np.hypot(res[:, 0], res[:, 1]), initial=0.0)), op=MPI.MAX)
-    moment = comm.allreduce(float(np.max(np.abs(res[:, 2]), initial=0.0))
-                            if system.layout.d == 3 else 0.0, op=MPI.MAX)
+    moment = res[:, 2] if system.layout.d == 3 else np.zeros(0)
     fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
-    total = comm.allreduce(np.array([np.abs(fn).sum(), len(fn)], dtype=float), op=MPI.SUM)
-    mean_fn = total[0] / max(total[1], 1.0)
+    fmax, mmax, total, loaded = residual_parts(np.ascontiguousarray(res[:, :2]),
+                                               np.ascontiguousarray(moment), fn)
     b.destroy()
     r.destroy()
-    if mean_fn == 0.0:
-        return (0.0 if force == 0 else float("inf")), (0.0 if moment == 0 else float("inf"))
-    return force / mean_fn, moment / (mean_fn * system.network.mean_radius)
+    comm = system.comm
+    fmax, mmax = comm.allreduce(fmax, op=MPI.MAX), comm.allreduce(mmax, op=MPI.MAX)
+    total, loaded = comm.allreduce(np.array([total, loaded], dtype=float), op=MPI.SUM)
+    force, moment = section4_residual(fmax, mmax, total, int(loaded), system.network.mean_radius)
+    return float(force), float(moment)
 
 
 def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int = 0,
