@@ -1,0 +1,373 @@
+"""Exact combinatorial counts of the floppy modes of a periodic contact network (pebble games).
+
+The global system of granfem (Eqs. 14-16 over the whole assembly) is the stiffness of a
+periodic framework on a *fixed* torus: the unknowns are periodic fluctuations, the box does
+not deform with them. Its null space holds the two rigid translations and the floppy modes
+(mechanisms); ``floppy_modes = dofs - 2 - rank``, where ``rank`` is the rank of the
+compatibility (rigidity) matrix, one row per constraint. For a network in *generic* position
+that rank is a property of the graph alone and is counted here exactly with integers.
+
+Central forces (k_t = 0): a bar framework. Each contact is one constraint n . (u^q - u^p) = 0
+on 2 DOF per particle. A subnetwork's motions that strain no bar include its rigid motions:
+2 translations and, if the subnetwork is *balanced* (its lift to the plane is a set of
+disjoint finite clusters: every cycle closes without winding round the torus, i.e. the sum
+of the periodic images ``gain`` along every cycle is zero), also its rotation; a subnetwork
+that winds round the torus cannot rotate (a rotation is not periodic). Hence the generic
+count on the fixed torus (Ross, Discrete Comput. Geom. 2015): a set F of contacts is
+independent iff every nonempty F' in F has
+
+    |F'| <= 2 |V(F')| - 3   if F' is balanced,      |F'| <= 2 |V(F')| - 2   otherwise.
+
+Without periodicity this is Laman's count, decided by the (2,3) pebble game (Jacobs &
+Thorpe 1995); the balanced/unbalanced distinction is what the periodic box adds.
+
+Tangential springs (k_t > 0): each particle has 3 DOF (u_1, u_2, w) and each contact gives
+2 constraints: Delta_n = 0 and Delta_t = t . (u^q - u^p) - a^p w^p - a^q w^q = 0 (Eq. 3 in
+the element's B, granfem.model.element). With the lever arms at the contact point c
+(``lever_arm = "contact_point"``, a^p + a^q = |l|) these two rows say that the material
+points of p and q at c move together: a *pin* joining two rigid bodies. Two bodies pinned at
+a point are, infinitesimally, joined by two bars through that point, so the network is a
+body-bar framework with every contact doubled; its trivial motions are again 2 translations
+plus, for a balanced part, a rotation. The generic count is Tay's body-bar count with the
+same periodic refinement: each contact is two parallel edges, and F is independent iff
+
+    |F'| <= 3 |V(F')| - 3   if F' is balanced,      |F'| <= 3 |V(F')| - 2   otherwise.
+
+With the paper's lever arms (a^p = R^p, a^q = R^q, Eq. 14, the default) the two constraint
+lines of a contact are the pin's shifted apart by the overlap delta = R^p + R^q - |l|: a
+rigid rotation of a pair strains the tangential spring by theta delta (element.py). The pin
+count then counts the modes that are floppy up to that: modes whose stiffness is of order
+k_t (delta / R)^2 (about 1e-7 k_t in the shipped packings), which the radius model stiffens
+slightly. It is exact for ``contact_point`` and for touching disks (delta = 0).
+
+Generic position is an assumption about the geometry: special positions (collinear
+two-contact particles of a frictionless packing, a perfect lattice) can have more floppy
+modes than the count. The count is tested against dense null spaces in tests/test_rigidity.py.
+
+Algorithm: the (k, l) pebble game of Lee & Streinu (Discrete Math. 2008) with k = 2 (bars)
+or 3 (bodies) pebbles per vertex and l = 2 (the unbalanced count, which every set obeys),
+extended for the balanced count. An edge e = (u, v) joins the independent set I if
+
+1. l + 1 = 3 pebbles can be gathered on u and v (I + e obeys the unbalanced count), and
+2. either a 4th pebble can be gathered (no set holding u, v has |I[T]| >= k|T| - 3, so no
+   balanced violation is possible), or, where that search fails, the set R of vertices it
+   reached (the smallest T holding u, v with |I[T]| = k|T| - 3, which spans a connected
+   subgraph) is unbalanced or e closes it with a winding cycle. Why R is enough: a balanced
+   violating F' holds e and a balanced B of k|T| - 3 edges of I on T = V(F'), T contains R,
+   and B together with I[R] has at most k|T| - 2 edges, so B[R] has at least k|R| - 4; with
+   k|R| - 4 the set T would have k|T| - 2 edges of I and step 1 would have failed, so
+   B[R] = I[R], which is then balanced and e-consistent.
+
+Balance of R is checked by giving every vertex of I[R] a potential phi in Z^2 along a
+spanning tree (phi(q) = phi(p) + gain) and testing every other edge and e against it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+UNBALANCED_L = 2  # trivial motions of a subnetwork winding round the torus: 2 translations
+BALANCED_L = 3    # ... of a finite (balanced) subnetwork: 2 translations and a rotation
+UNBALANCED, INCONSISTENT, CONSISTENT = 0, 1, 2  # the balance of R and of R + e (_balance)
+
+
+@dataclass(frozen=True)
+class RigidityCount:
+    """What the count says about one network and contact model."""
+
+    pebbles_per_vertex: int   # k: 2 (bars, k_t = 0) or 3 (pinned bodies, k_t > 0)
+    edges_per_contact: int    # 1 (bars) or 2 (a pin)
+    dofs: int                 # k * particles
+    constraints: int          # edges_per_contact * contacts
+    rank: int                 # independent constraints (generic)
+    floppy_modes: int         # dofs - 2 - rank: mechanisms, the 2 translations excluded
+    self_stresses: int        # constraints - rank: redundant constraints
+    maxwell_floppy_modes: int  # max(0, dofs - 2 - constraints), a lower bound
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+# -- the pebble game (numba) ---------------------------------------------------------------
+@numba.njit(cache=True)
+def _search(start, peb, out, other, stamp, mark, reach, n_reach, parent, stack):
+    """Breadth-first search along out-edges from ``start`` for the nearest unmarked vertex
+    holding a free pebble; marks every vertex it visits (appending it to ``reach``). On
+    success the path is reversed, which moves that pebble to ``start``. Returns (found,
+    n_reach). (Breadth-first: the nearest pebble, found after visiting only a ball around
+    ``start``; a depth-first search wanders off and visits far more.)"""
+    k = out.shape[1]
+    head, tail = 0, 1
+    stack[0] = start
+    found = -1
+    while head < tail and found < 0:
+        x = stack[head]
+        head += 1
+        for s in range(k):
+            e = out[x, s]
+            if e < 0:
+                continue
+            y = other[e, 0] if other[e, 1] == x else other[e, 1]
+            if mark[y] == stamp:
+                continue
+            mark[y] = stamp
+            reach[n_reach] = y
+            n_reach += 1
+            parent[y] = e
+            if peb[y] > 0:
+                found = y
+                break
+            stack[tail] = y
+            tail += 1
+    if found < 0:
+        return False, n_reach
+    # reverse the path start -> ... -> found: each edge is now covered by its other end
+    y = found
+    peb[y] -= 1
+    while y != start:
+        e = parent[y]
+        x = other[e, 0] if other[e, 1] == y else other[e, 1]
+        for s in range(k):  # move e from x's out-slots to y's
+            if out[x, s] == e:
+                out[x, s] = -1
+                break
+        for s in range(k):
+            if out[y, s] < 0:
+                out[y, s] = e
+                break
+        y = x
+    peb[start] += 1
+    return True, n_reach
+
+
+@numba.njit(cache=True)
+def _gather(u, v, peb, out, other, stamp, mark, reach, parent, stack):
+    """Bring one more free pebble onto u or v (their own pebbles stay). Returns (found,
+    number of vertices reached): on failure reach[:n] is the set R the search could reach."""
+    mark[u] = stamp
+    mark[v] = stamp
+    reach[0], reach[1] = u, v
+    n = 2
+    k = out.shape[1]
+    if peb[u] < k:
+        found, n = _search(u, peb, out, other, stamp, mark, reach, n, parent, stack)
+        if found:
+            return True, n
+    if peb[v] < k:
+        found, n = _search(v, peb, out, other, stamp, mark, reach, n, parent, stack)
+        if found:
+            return True, n
+    return False, n
+
+
+@numba.njit(cache=True)
+def _balance(u, v, gain_uv, reach, n, out, other, gains, local, phi, queue):
+    """Balance of I[R] (the out-edges of the vertices reach[:n], which all end in R) and of
+    I[R] + (u, v, gain_uv): a potential phi along a breadth-first tree from u (phi(q) =
+    phi(p) + gain on every edge p -> q, phi[local[x]] for x in R), every edge checked.
+    Returns UNBALANCED, INCONSISTENT (I[R] balanced, the edge winds) or CONSISTENT."""
+    k = out.shape[1]
+    for i in range(n):
+        local[reach[i]] = i
+    m = 0
+    for i in range(n):
+        for s in range(k):
+            if out[reach[i], s] >= 0:
+                m += 1
+    # undirected adjacency (CSR over local indices) of the m edges of I[R]
+    start = np.zeros(n + 1, dtype=np.int64)
+    eid = np.empty(m, dtype=np.int64)
+    j = 0
+    for i in range(n):
+        for s in range(k):
+            e = out[reach[i], s]
+            if e >= 0:
+                eid[j] = e
+                start[local[other[e, 0]] + 1] += 1
+                start[local[other[e, 1]] + 1] += 1
+                j += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    adj = np.empty(2 * m, dtype=np.int64)
+    for j in range(m):
+        for c in range(2):
+            a = local[other[eid[j], c]]
+            adj[fill[a]] = eid[j]
+            fill[a] += 1
+    seen = np.zeros(n, dtype=np.bool_)
+    lu = local[u]
+    phi[lu, 0], phi[lu, 1] = 0, 0
+    seen[lu] = True
+    head, tail = 0, 1
+    queue[0] = lu
+    while head < tail:
+        a = queue[head]
+        head += 1
+        for z in range(start[a], start[a + 1]):
+            e = adj[z]
+            p, q = local[other[e, 0]], local[other[e, 1]]
+            b, sign = (q, 1) if p == a else (p, -1)
+            g0, g1 = phi[a, 0] + sign * gains[e, 0], phi[a, 1] + sign * gains[e, 1]
+            if not seen[b]:
+                seen[b] = True
+                phi[b, 0], phi[b, 1] = g0, g1
+                queue[tail] = b
+                tail += 1
+            elif phi[b, 0] != g0 or phi[b, 1] != g1:
+                return UNBALANCED  # a cycle of I[R] winds round the torus
+    lv = local[v]
+    if seen[lv] and phi[lv, 0] - phi[lu, 0] == gain_uv[0] and \
+            phi[lv, 1] - phi[lu, 1] == gain_uv[1]:
+        return CONSISTENT
+    return INCONSISTENT
+
+
+@numba.njit(cache=True)
+def _find(root, x):
+    """Union-find root of x, with path halving."""
+    while root[x] != x:
+        root[x] = root[root[x]]
+        x = root[x]
+    return x
+
+
+@numba.njit(cache=True)
+def _merge(root, members, n):
+    """One union-find set of members[:n] and every set they touch."""
+    r0 = _find(root, members[0])
+    for i in range(1, n):
+        ri = _find(root, members[i])
+        if ri != r0:
+            root[ri] = r0
+
+
+@numba.njit(cache=True)
+def _pebble_game(n_vertices, ends, gains, k, independent):
+    """Play the game over the edges in order; independent[e] is set for accepted edges.
+    ``ends`` (m, 2) vertex pairs (tail p, head q), ``gains`` (m, 2) periodic images of q.
+    Returns the rank."""
+    peb = np.full(n_vertices, k, dtype=np.int64)
+    out = np.full((n_vertices, k), -1, dtype=np.int64)
+    mark = np.full(n_vertices, -1, dtype=np.int64)
+    reach = np.empty(n_vertices, dtype=np.int64)
+    parent = np.empty(n_vertices, dtype=np.int64)
+    stack = np.empty(n_vertices + 1, dtype=np.int64)
+    local = np.empty(n_vertices, dtype=np.int64)
+    phi = np.zeros((n_vertices, 2), dtype=np.int64)
+    queue = np.empty(n_vertices, dtype=np.int64)
+    # Two records of sets found by failed searches, so that later edges inside them need no
+    # search (the searches are what costs; an edge set only grows, so a record stays true):
+    # - tight: sets T with |I[T]| = k|T| - 2, in a union-find (sets sharing a vertex: their
+    #   union is one too); an edge inside one is dependent;
+    # - balanced blocks: a balanced T with |I[T]| = k|T| - 3, its id on its vertices (a later
+    #   block overwrites) with the potentials phi; an edge inside one consistent with them
+    #   closes a balanced violation, so it is dependent (an inconsistent one is searched).
+    root = np.arange(n_vertices)
+    block = np.full(n_vertices, -1, dtype=np.int64)
+    potential = np.zeros((n_vertices, 2), dtype=np.int64)
+    blocks = 0
+    stamp = 0
+    rank = 0
+    for e in range(len(ends)):
+        u, v = ends[e, 0], ends[e, 1]
+        if _find(root, u) == _find(root, v):
+            continue  # both ends in one (k, 2)-tight set
+        if block[u] >= 0 and block[u] == block[v] and \
+                potential[v, 0] - potential[u, 0] == gains[e, 0] and \
+                potential[v, 1] - potential[u, 1] == gains[e, 1]:
+            continue  # closes a balanced block without winding
+        # 1. three pebbles on u, v: the unbalanced count (l = 2) holds with e
+        ok = True
+        while peb[u] + peb[v] < UNBALANCED_L + 1:
+            stamp += 1
+            found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
+            if not found:
+                ok = False
+                _merge(root, reach, n)  # reach[:n] is (k, 2)-tight
+                break
+        if not ok:
+            continue
+        # 2. a fourth pebble (no balanced count at stake), or else the balance of R + e
+        if peb[u] + peb[v] < BALANCED_L + 1:
+            stamp += 1
+            found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
+            if not found:
+                state = _balance(u, v, gains[e], reach, n, out, ends, gains, local, phi, queue)
+                if state == CONSISTENT:  # dependent; R is a balanced block
+                    for i in range(n):
+                        block[reach[i]] = blocks
+                        potential[reach[i], 0] = phi[i, 0]
+                        potential[reach[i], 1] = phi[i, 1]
+                    blocks += 1
+                    continue
+                _merge(root, reach, n)  # independent, and R + e is (k, 2)-tight
+        # accept: a free pebble of u (or v) covers e
+        x = u if peb[u] > 0 else v
+        peb[x] -= 1
+        for s in range(k):
+            if out[x, s] < 0:
+                out[x, s] = e
+                break
+        independent[e] = True
+        rank += 1
+    return rank
+
+
+def pebble_game(n_vertices: int, ends, gains, pebbles_per_vertex: int) -> np.ndarray:
+    """Independent edges of a periodic gain graph under the fixed-torus count (module
+    docstring): a bool mask over the edges, ``k = pebbles_per_vertex`` (2 or 3). ``ends``
+    (m, 2) are vertex pairs (no loops), ``gains`` (m, 2) the integer periodic image of the
+    head (branch vector l = X^q + gain * box - X^p). Its sum is the rank."""
+    ends = np.ascontiguousarray(ends, dtype=np.int64).reshape(-1, 2)
+    gains = np.ascontiguousarray(gains, dtype=np.int64).reshape(-1, 2)
+    if len(gains) != len(ends):
+        raise ValueError(f"{len(ends)} edges but {len(gains)} gains")
+    if np.any(ends[:, 0] == ends[:, 1]):
+        raise ValueError("the pebble game here takes no loops (a particle touching itself)")
+    if len(ends) and (ends.min() < 0 or ends.max() >= n_vertices):
+        raise ValueError("edge ends out of range")
+    if pebbles_per_vertex not in (2, 3):
+        raise ValueError(f"pebbles_per_vertex must be 2 or 3, got {pebbles_per_vertex}")
+    independent = np.zeros(len(ends), dtype=np.bool_)
+    _pebble_game(int(n_vertices), ends, gains, int(pebbles_per_vertex), independent)
+    return independent
+
+
+def periodic_gains(network) -> np.ndarray:
+    """Integer image of each contact's head in the node positions (wrapped into the box):
+    l = X^q + gain * box - X^p, for the network of granfem.model.network."""
+    p, q = network.contacts.T
+    box = np.asarray(network.packing.box, dtype=float)
+    offset = (network.branch - (network.position[q] - network.position[p])) / box
+    gains = np.rint(offset).astype(np.int64)
+    if np.any(np.abs(offset - gains) > 1e-6):
+        raise ValueError("branch vectors are not node differences plus whole periods")
+    return gains
+
+
+def count(network, rotations: bool) -> RigidityCount:
+    """The exact generic count of a network: bars (``rotations`` False: k_t = 0, 2 DOF per
+    particle, one constraint per contact) or pinned bodies (True: k_t > 0, 3 DOF, two)."""
+    k, per = (3, 2) if rotations else (2, 1)
+    # a random order (seeded: the count does not depend on it, the time does): rigid regions
+    # then form late and at once, and most later edges fall inside a recorded tight set; in
+    # the file's order or a spatial sweep they grow by accretion, each new particle costing a
+    # search over the whole region (5x slower at 50,000 disks, measured)
+    order = np.random.default_rng(0).permutation(network.n_contacts)
+    ends = np.repeat(network.contacts[order], per, axis=0)
+    gains = np.repeat(periodic_gains(network)[order], per, axis=0)
+    rank = int(pebble_game(network.n_nodes, ends, gains, k).sum())
+    dofs, constraints = k * network.n_nodes, per * network.n_contacts
+    return RigidityCount(pebbles_per_vertex=k, edges_per_contact=per, dofs=dofs,
+                         constraints=constraints, rank=rank, floppy_modes=dofs - 2 - rank,
+                         self_stresses=constraints - rank,
+                         maxwell_floppy_modes=max(0, dofs - 2 - constraints))
+
+
+def floppy_modes(network, rotations: bool) -> int:
+    """floppy_modes_exact of a study: count(network, rotations).floppy_modes."""
+    return count(network, rotations).floppy_modes

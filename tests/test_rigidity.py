@@ -1,0 +1,120 @@
+"""The exact floppy-mode count (granfem.model.rigidity) against hand counts and against the
+dense null space of the global matrix (eigenvalues below 1e-10 of the largest, with a gap to
+the next checked), for bars (k_t = 0) and for pinned bodies (k_t > 0, contact-point lever
+arms; the paper's radius arms stiffen some pin modes by the overlap and are bounded)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from mpi4py import MPI
+
+from granfem.model import rigidity
+from granfem.model.network import build_network
+from granfem.packing.io import Packing, read_packing
+from granfem.packing.lattice import perturbed_lattice
+from granfem.solvers.system import ContactLaw, GlobalSystem
+
+ROOT = Path(__file__).resolve().parents[1]
+NULL = 1e-12  # eigenvalue / largest row sum counted as zero (the zeros here are ~1e-16)
+GAP = 1e-9    # ... and nothing between NULL and GAP (the count is not a threshold's guess)
+
+
+def dense_floppy_modes(network, kt, lever_arm="contact_point") -> int:
+    """dim ker K - 2 of the global matrix (rotations scaled by the radius: same units)."""
+    system = GlobalSystem(network, ContactLaw(1.0, kt, lever_arm), MPI.COMM_SELF)
+    ai, aj, av = system.matrix.getValuesCSR()
+    a = sp.csr_matrix((av, aj, ai)).toarray()
+    system.destroy()
+    if kt > 0:
+        scale = np.ones(len(a))
+        scale[2::3] = network.radius
+        a = a * scale[:, None] * scale[None, :]
+    eig = np.linalg.eigvalsh(a) / np.abs(a).sum(axis=1).max()
+    null = int(np.sum(eig < NULL))
+    assert np.sum(eig < GAP) == null, "no clean gap in the spectrum"
+    return null - 2
+
+
+def chain_packing(n: int) -> Packing:
+    """n disks in a zigzag chain that closes round the periodic box in x (a winding cycle).
+    Zigzag and unequal radii: a straight chain (collinear bars) or equal disks (collinear
+    pins, at the midpoints of a zigzag) are special positions that lose one rank."""
+    x = np.column_stack([np.arange(n) * 0.9 + 0.5, 0.5 + 0.4 * (np.arange(n) % 2)])
+    contacts = np.column_stack([np.arange(n), (np.arange(n) + 1) % n])
+    shift = np.zeros((n, 2), dtype=np.int64)
+    shift[-1, 0] = 1
+    r = 0.45 + 0.1 * np.random.default_rng(1).random(n)
+    return Packing(box=np.array([0.9 * n, 10.0]), x=x, r=r, contacts=contacts,
+                   shift=shift).validate()
+
+
+@pytest.mark.parametrize("ends, k, rank", [
+    ([[0, 1], [1, 2], [2, 0]], 2, 3),                        # a triangle of bars: rigid
+    ([[0, 1], [1, 2], [2, 3], [3, 0], [0, 2], [1, 3]], 2, 5),  # K4 of bars: one redundant
+    ([[0, 1], [1, 2], [2, 3], [3, 0]], 2, 4),                # a square of bars: 1 mechanism
+    ([[0, 1], [0, 1], [1, 2], [1, 2], [2, 0], [2, 0]], 3, 6),  # three pinned bodies: rigid
+    ([[0, 1], [0, 1], [0, 1], [0, 1]], 3, 3),                # one pair, pinned twice: 3 of 4
+])
+def test_hand_counts_without_winding(ends, k, rank):
+    ends = np.array(ends)
+    assert rigidity.pebble_game(4, ends, np.zeros_like(ends), k).sum() == rank
+
+
+def test_a_winding_cycle_cannot_rotate():
+    """Four bars round the torus: unbalanced, all independent (a balanced 4-cycle also has
+    rank 4; the difference shows in the doubled-over pair: two bars p-q through different
+    images are independent, through the same image dependent)."""
+    same = rigidity.pebble_game(2, np.array([[0, 1], [0, 1]]), np.zeros((2, 2)), 2)
+    images = rigidity.pebble_game(2, np.array([[0, 1], [0, 1]]), np.array([[0, 0], [1, 0]]), 2)
+    assert same.sum() == 1 and images.sum() == 2
+
+
+def test_chain_round_the_box_against_the_dense_null_space():
+    network = build_network(chain_packing(8), filtering=False)
+    assert rigidity.count(network, rotations=False).floppy_modes == 8 * 2 - 2 - 8
+    assert dense_floppy_modes(network, 0.0) == 6
+    assert rigidity.count(network, rotations=True).floppy_modes == dense_floppy_modes(network, 0.5)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("keep", [0.45, 0.6, 0.7, 0.8])
+def test_diluted_lattices_against_the_dense_null_space(seed, keep):
+    """Random networks from mechanisms to overconstrained, winding round the box."""
+    network = build_network(perturbed_lattice(8, 8, seed=seed, keep_fraction=keep),
+                            filtering=False)
+    bars = rigidity.count(network, rotations=False)
+    pins = rigidity.count(network, rotations=True)
+    assert bars.floppy_modes == dense_floppy_modes(network, 0.0)
+    assert pins.floppy_modes == dense_floppy_modes(network, 0.5)
+    assert bars.floppy_modes >= bars.maxwell_floppy_modes
+    assert pins.floppy_modes >= pins.maxwell_floppy_modes
+    # the radius lever arms (overlaps of up to 0.2 R here) stiffen some pin modes, never soften
+    system = GlobalSystem(network, ContactLaw(1.0, 0.5, "radius"), MPI.COMM_SELF)
+    ai, aj, av = system.matrix.getValuesCSR()
+    eig = np.linalg.eigvalsh(sp.csr_matrix((av, aj, ai)).toarray())
+    system.destroy()
+    assert np.sum(eig < NULL * eig.max()) - 2 <= pins.floppy_modes
+
+
+def test_shipped_loose_packing_at_kt_zero():
+    """G353 (2,000 disks, Gamma 3.53 < 4) at k_t = 0: 418 floppy modes, Maxwell's count (no
+    self-stress), the dense null space's (tests/test_extremes.py); rigid with rotations."""
+    network = build_network(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"))
+    bars = rigidity.count(network, rotations=False)
+    assert bars.floppy_modes == 418 == bars.maxwell_floppy_modes and bars.self_stresses == 0
+    pins = rigidity.count(network, rotations=True)
+    assert pins.floppy_modes == 0 and pins.self_stresses == 2 * 3146 - (3 * 1783 - 2)
+
+
+@pytest.mark.parametrize("name, bars, pins", [("G408", 2, 2), ("G429", 0, 0)])
+def test_shipped_dense_packings_unfiltered(name, bars, pins):
+    """Without the Section 4 filter the frictionless packings keep one-contact particles;
+    each is a mechanism of the bars (and, pivoting on its contact, of the bodies)."""
+    network = build_network(read_packing(ROOT / "inputs" / f"packing_{name}_N2000.h5"),
+                            filtering=False)
+    assert rigidity.count(network, rotations=False).floppy_modes == bars
+    assert rigidity.count(network, rotations=True).floppy_modes == pins
+    filtered = build_network(read_packing(ROOT / "inputs" / f"packing_{name}_N2000.h5"))
+    assert rigidity.count(filtered, rotations=False).floppy_modes == 0
