@@ -20,6 +20,7 @@ from petsc4py import PETSc
 import granfem
 from granfem import scene as scenes
 from granfem.model.network import build_network
+from granfem.model.rigidity import floppy_modes_exact
 from granfem.moduli import LOADINGS, Moduli, contact_forces, evaluate, uniform_strain_isotropic
 from granfem.output.xdmf import write_fields
 from granfem.output.results import atomic_write, read_results, record_key, write_results
@@ -172,11 +173,12 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
         wall = setup_s + time.perf_counter() - t0
         exact = solution.fields
         maxwell = maxwell_floppy_modes(system)
-        if solution.floppy_modes:
+        exact_floppy = floppy_modes_exact(network, law.rotations)
+        if solution.floppy_modes or exact_floppy:
             log.warn(f"kt/kn = {ratio:g}: the network is a mechanism: MUMPS found "
                      f"{solution.floppy_modes} null pivots in the pinned global matrix (a "
                      f"threshold-based estimate, often low); Maxwell's count gives at least "
-                     f"{maxwell} floppy modes")
+                     f"{maxwell} floppy modes, the exact (generic) count {exact_floppy}")
         moduli = {}
         for predictor, m in (("stress", response.stress_based), ("energy", response.energy_based)):
             moduli[predictor] = clip_mechanism(m, reference)
@@ -194,6 +196,7 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
                 residual_force=max(solution.residual_force.values()),
                 residual_moment=max(solution.residual_moment.values()),
                 floppy_modes=solution.floppy_modes, maxwell_floppy_modes=maxwell,
+                floppy_modes_exact=exact_floppy,
                 anisotropy=response.anisotropy,
                 tensor=response.tensor / kn, residual=status, timings=timings,
                 iterations=solution.iterations, solver=solution.options))

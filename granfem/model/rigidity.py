@@ -64,6 +64,7 @@ spanning tree (phi(q) = phi(p) + gain) and testing every other edge and e agains
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numba
@@ -368,6 +369,16 @@ def count(network, rotations: bool) -> RigidityCount:
                          maxwell_floppy_modes=max(0, dofs - 2 - constraints))
 
 
-def floppy_modes(network, rotations: bool) -> int:
-    """floppy_modes_exact of a study: count(network, rotations).floppy_modes."""
-    return count(network, rotations).floppy_modes
+_COUNTS: dict = {}  # (contacts and gains digest, rotations) -> RigidityCount, per process
+
+
+def floppy_modes_exact(network, rotations: bool) -> int:
+    """The ``floppy_modes_exact`` column of a study: count(network, rotations).floppy_modes,
+    computed once per network and contact model in a process (50,000 disks: 0.1-14 s for
+    bars, 11-23 s for bodies on the shipped packings, one core)."""
+    digest = hashlib.sha1(np.ascontiguousarray(network.contacts).tobytes()
+                          + periodic_gains(network).tobytes()).hexdigest()
+    key = (digest, network.n_nodes, bool(rotations))
+    if key not in _COUNTS:
+        _COUNTS[key] = count(network, rotations)
+    return _COUNTS[key].floppy_modes

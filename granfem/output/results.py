@@ -18,7 +18,7 @@ import numpy as np
 
 COLUMNS = ("kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
            "wall_s", "residual_force", "residual_moment", "floppy_modes", "maxwell_floppy_modes",
-           "anisotropy")
+           "floppy_modes_exact", "anisotropy")
 KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
 
 
