@@ -63,18 +63,39 @@ def main(argv: list[str] | None = None) -> int:
     from mpi4py import MPI
 
     from granfem import scene as scenes
-    from granfem.errors import InputError, SolverError
+    from granfem.errors import GranfemError, agreed
     from granfem.study import run
 
     comm = MPI.COMM_WORLD
     try:
-        run(scenes.load(args.scene), comm=comm, fresh=args.fresh)
-    except (InputError, SolverError) as exc:
-        if comm.Get_rank() == 0:
-            print(f"granfem: error: {exc}", file=sys.stderr)
-        return 1
+        run(agreed(comm, scenes.load, args.scene), comm=comm, fresh=args.fresh)
+    except GranfemError as exc:
+        return fail(comm, f"granfem: error: {exc}", exc.collective)
     except KeyboardInterrupt:
         if comm.Get_rank() == 0:
             print("granfem: interrupted; finished kt_over_kn values are saved", file=sys.stderr)
         return 130
+    except Exception:  # a bug, not an input: its traceback, and no rank is left waiting
+        import traceback
+
+        traceback.print_exc()
+        return fail(comm, f"granfem: internal error on rank {comm.Get_rank()} (traceback "
+                          f"above)", collective=False)
     return 0
+
+
+def fail(comm, message: str, collective: bool) -> int:
+    """Print an error and end: once, with status 1 on every rank, when every rank met it;
+    otherwise from the rank that met it, which then aborts the whole MPI job (the other
+    ranks may be waiting for it in a collective call)."""
+    if collective:
+        if comm.Get_rank() == 0:
+            print(message, file=sys.stderr)
+        return 1
+    prefix = f"[rank {comm.Get_rank()}] " if comm.Get_size() > 1 else ""
+    print(prefix + message, file=sys.stderr)
+    if comm.Get_size() > 1:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        comm.Abort(1)
+    return 1

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import os
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -94,6 +97,8 @@ def _check(src, name: str, key: Key, value):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(src, name, f"a number, got {value!r}")
         value = float(value)
+        if not math.isfinite(value):
+            raise InputError(src, name, f"a finite number, got {value!r}")
     elif kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise InputError(src, name, f"an integer, got {value!r}")
@@ -118,7 +123,7 @@ def _check(src, name: str, key: Key, value):
 
 def resolve(raw: dict, source="<scene>", base_dir: Path | None = None) -> dict:
     """Validate a parsed scene and fill in every default; paths become absolute."""
-    base_dir = Path(base_dir or ".").resolve()
+    base_dir = Path(os.path.abspath(base_dir or "."))
     scene = {}
     for section, value in raw.items():
         if section not in SCHEMA:
@@ -137,10 +142,14 @@ def resolve(raw: dict, source="<scene>", base_dir: Path | None = None) -> dict:
             if value is not None:
                 value = _check(source, f"{section}.{name}", key, value)
                 if key.kind == "path":
-                    value = str((base_dir / value).resolve())
+                    value = os.path.abspath(base_dir / value)  # a symlink keeps its name
             scene[section][name] = value
     _check_values(source, scene)
     return scene
+
+
+STIFFNESS_LIMIT = 1e150  # products of two stiffnesses (element matrices) stay finite
+MAX_TILE = 1024
 
 
 def _check_values(src, scene):
@@ -156,17 +165,31 @@ def _check_values(src, scene):
             raise InputError(src, "packing.generate", str(exc)) from None
     if pk["box"] and (len(pk["box"]) != 2 or min(pk["box"]) <= 0):
         raise InputError(src, "packing.box", f"two lengths > 0, got {pk['box']}")
-    tile = scene["packing"]["tile"]
-    if len(tile) != 2 or min(tile) < 1:
-        raise InputError(src, "packing.tile", f"two integers >= 1, got {tile}")
-    if scene["contact"]["kn"] <= 0:
-        raise InputError(src, "contact.kn", f"> 0, got {scene['contact']['kn']}")
+    if not 0.0 <= pk["contact_tol"] < 1.0:
+        raise InputError(src, "packing.contact_tol", f"in [0, 1), got {pk['contact_tol']}")
+    tile = pk["tile"]
+    if len(tile) != 2 or min(tile) < 1 or max(tile) > MAX_TILE:
+        raise InputError(src, "packing.tile", f"two integers in [1, {MAX_TILE}], got {tile}")
+    kn = scene["contact"]["kn"]
+    if not 1.0 / STIFFNESS_LIMIT <= kn <= STIFFNESS_LIMIT:
+        raise InputError(src, "contact.kn", f"> 0 and within [1e-150, 1e150], got {kn}")
     ratios = scene["contact"]["kt_over_kn"]
     if not ratios or min(ratios) < 0:
         raise InputError(src, "contact.kt_over_kn", f"a non-empty list of ratios >= 0, got {ratios}")
+    if max(ratios) * kn > STIFFNESS_LIMIT:
+        raise InputError(src, "contact.kt_over_kn", f"kt = kt_over_kn * kn at most "
+                         f"{STIFFNESS_LIMIT:g}, got {max(ratios) * kn:g}")
     an = scene["analysis"]
     if not an["methods"]:
         raise InputError(src, "analysis.methods", f"at least one of {list(METHODS)}")
+    lists = [("contact", "kt_over_kn"), ("analysis", "methods"), ("analysis", "orders"),
+             ("analysis", "predictors"), ("analysis", "stiffness")]
+    for section, name in lists:
+        values = scene[section][name]
+        repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if repeated:
+            raise InputError(src, f"{section}.{name}", f"each value once, got {repeated} "
+                             f"more than once in {values}")
     if "subassembly" in an["methods"]:
         for name in ("orders", "predictors", "stiffness"):
             if not an[name]:
@@ -176,25 +199,118 @@ def _check_values(src, scene):
     if not 0 < an["pinv_rcond"] < 1:
         raise InputError(src, "analysis.pinv_rcond", f"in (0, 1), got {an['pinv_rcond']}")
     if an["residual_tol"] <= 0:
-        raise InputError(src, "analysis.residual_tol", "> 0")
+        raise InputError(src, "analysis.residual_tol", f"> 0, got {an['residual_tol']}")
+    if an["pin_particle"] < -1:
+        raise InputError(src, "analysis.pin_particle", f"-1 or a particle index >= 0, got "
+                         f"{an['pin_particle']}")
+    scene["solver"]["options"] = solver_options(src, scene["solver"]["options"],
+                                                Path(scene["output"]["dir"]))
+
+
+# -- what a scene may ask of PETSc ---------------------------------------------------------
+# A scene is data: it never loads code and never writes outside its output folder. Its
+# [solver] options go to the global KSP under the prefix granfem_global_ (the command line
+# stays the user's own and is not checked).
+OPTION_FAMILIES = ("ksp_", "pc_", "mat_")
+FORBIDDEN_WORDS = ("python", "dll", "options_file", "debugger", "saws", "draw", "socket",
+                   "matlab", "glvis", "yaml", "prefix_push", "prefix_pop", "help")
+VIEWER_WORDS = ("view", "monitor", "converged_reason", "log")
+VIEWER_TYPES = ("ascii", "binary", "hdf5", "vtk")
+_NAME = re.compile(r"[a-z][a-z0-9_]*")
+_TOKEN = re.compile(r"[A-Za-z0-9_.+\-]*")
+
+
+def solver_options(src, options: dict, out_dir: Path) -> dict:
+    """The scene's PETSc options, checked as data.
+
+    Allowed: option names (without the prefix) of the families ksp_*, pc_*, mat_* whose
+    values are numbers, booleans or plain words (``cg``, ``gamg``, ``1e-10``). Refused: any
+    name or value that loads code or reaches outside (``*python*``, ``*dll*``,
+    ``options_file``, debuggers, draw/socket/SAWs/Matlab/GLVis viewers). Viewer and
+    monitor options (names with ``view``, ``monitor``, ``converged_reason``, ``log``) may
+    print to standard output (value "" or true) or write a file of the output folder
+    (``ascii:NAME``, ``binary:NAME``, ``hdf5:NAME``, ``vtk:NAME`` with NAME a relative path
+    inside it), which is rewritten to that folder."""
+    checked = {}
+    for key, value in options.items():
+        field = f"solver.options.{key}"
+        if not _NAME.fullmatch(key) or not key.startswith(OPTION_FAMILIES):
+            raise InputError(src, field, f"a PETSc option name of the families "
+                             f"{', '.join(f + '*' for f in OPTION_FAMILIES)} (lower case, "
+                             f"without the leading '-' and the prefix)")
+        text = str(value).lower() if not isinstance(value, bool) else ""
+        bad = [w for w in FORBIDDEN_WORDS if w in key or w in text]
+        if bad:
+            raise InputError(src, field, f"an option that neither loads code nor reaches "
+                             f"outside the run (a scene is data; '{bad[0]}' is refused; the "
+                             f"command line may set it)")
+        if isinstance(value, bool):
+            checked[key] = ("" if value else "false") if _is_viewer(key) else value
+        elif isinstance(value, (int, float)):
+            checked[key] = value
+        elif _is_viewer(key):
+            checked[key] = _viewer_value(src, field, value, out_dir)
+        elif _TOKEN.fullmatch(value):
+            checked[key] = value
+        else:
+            raise InputError(src, field, f"a number, true/false or a plain word (letters, "
+                             f"digits, _ . + -), got {value!r}")
+    return checked
+
+
+def _is_viewer(key: str) -> bool:
+    return any(w in key for w in VIEWER_WORDS)
+
+
+def _viewer_value(src, field, value: str, out_dir: Path) -> str:
+    """'' / 'stdout' / 'ascii' print; 'TYPE:NAME[:FORMAT]' writes NAME in the output folder."""
+    if value in ("", "stdout", "ascii"):
+        return value
+    parts = value.split(":")
+    vtype, name, rest = parts[0], (parts[1] if len(parts) > 1 else ""), parts[2:]
+    if vtype not in ("",) + VIEWER_TYPES or not all(_TOKEN.fullmatch(p) for p in rest):
+        raise InputError(src, field, f"a viewer of type {'/'.join(VIEWER_TYPES)} "
+                         f"('TYPE:FILE[:FORMAT]'), got {value!r}")
+    if not name:
+        return value
+    relative = Path(name)
+    if relative.is_absolute() or ".." in relative.parts or not _TOKEN.fullmatch(
+            name.replace("/", "")):
+        raise InputError(src, field, f"a file name inside the output folder (relative, no "
+                         f"'..'), got {name!r}")
+    return ":".join([vtype, str(out_dir / relative), *rest])
 
 
 def load(path) -> dict:
     """Read, validate and resolve a scene file."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(path, "file", "an existing scene file (TOML)") from None
+    except IsADirectoryError:
+        raise InputError(path, "file", "a scene file (TOML), got a directory") from None
+    except PermissionError:
+        raise InputError(path, "file", "a readable scene file (permission denied)") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(path, "file", f"UTF-8 text (TOML), got bytes that are not UTF-8 "
+                         f"at offset {exc.start}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(path, "file", f"valid TOML ({exc})") from None
     return resolve(raw, source=path, base_dir=path.parent)
 
 
-def fingerprint(scene: dict) -> str:
-    """Hash of what determines the results (not the output settings): resume key."""
+def fingerprint(scene: dict, content: str = "") -> str:
+    """Hash of what determines each stiffness ratio's results: the scene without its
+    output settings and its list of ratios (a finished ratio is reused when the list
+    grows), and ``content``, a digest of the packing (the path alone would let a
+    regenerated packing resume with old records)."""
     relevant = {k: v for k, v in scene.items() if k != "output"}
-    return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
+    relevant["contact"] = {k: v for k, v in relevant["contact"].items() if k != "kt_over_kn"}
+    relevant["packing"] = {k: v for k, v in relevant["packing"].items()
+                           if k not in ("file", "cache_dir")}
+    text = json.dumps({"scene": relevant, "packing_content": content}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def to_toml(scene: dict) -> str:

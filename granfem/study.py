@@ -10,6 +10,7 @@ run again with the same scene, resumes after the last finished one.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from pathlib import Path
 
@@ -19,16 +20,19 @@ from petsc4py import PETSc
 
 import granfem
 from granfem import scene as scenes
+from granfem.errors import InputError, agreed
 from granfem.model.network import build_network
 from granfem.moduli import LOADINGS, Moduli, contact_forces, evaluate, uniform_strain_isotropic
 from granfem.output.xdmf import write_fields
-from granfem.output.results import atomic_write, read_results, record_key, write_results
+from granfem.output import folder
+from granfem.output.results import atomic_write, record_key, write_results
 from granfem.packing.io import read_packing
 from granfem.packing.readers import read_any
 from granfem.packing.tiling import tile
 from granfem.solvers.global_solve import solve_global
 from granfem.solvers.system import ContactLaw, GlobalSystem
 
+RADIUS_RATIO_WARN = 100.0  # radius ratios above this are warned of
 ZERO_MODULUS = 1e-12  # |M| below this fraction of the mean-field value is a mechanism's zero
 EPS = np.finfo(float).eps
 
@@ -48,19 +52,45 @@ class Log:
 
 
 def load_packing(scene: dict, comm=MPI.COMM_WORLD):
-    """The scene's packing: read (any supported format) or generated (rank 0, cached)."""
+    """The scene's packing: read (any supported format) or generated (rank 0, cached);
+    a failure on any rank is an error on every rank."""
     pk = scene["packing"]
     if pk["generate"] is not None:
-        path = None
-        if comm.Get_rank() == 0:
-            from granfem.packing.generate import generate_cached
-            path = str(generate_cached(pk["generate"], pk["cache_dir"]))
-        path = comm.bcast(path, root=0)
-        packing = read_packing(path)
+        from granfem.packing.generate import generate_cached
+
+        path = agreed(comm, lambda: str(generate_cached(pk["generate"], pk["cache_dir"])),
+                      root=0)
+        packing = agreed(comm, read_packing, path)
     else:
-        packing = read_any(pk["file"], tol=pk["contact_tol"], box=pk["box"] or None)
+        packing = agreed(comm, read_any, pk["file"], tol=pk["contact_tol"],
+                         box=pk["box"] or None)
     kx, ky = pk["tile"]
-    return tile(packing, kx, ky) if (kx, ky) != (1, 1) else packing
+    return agreed(comm, tile, packing, kx, ky) if (kx, ky) != (1, 1) else packing
+
+
+def model_network(packing, filtering: bool):
+    """The modelled network; one without contacts is an input error."""
+    network = build_network(packing, filtering=filtering)
+    if network.n_contacts == 0:
+        raise InputError(packing.source, "contacts", f"a network with contacts after "
+                         f"removing rattlers{' and filtering' if filtering else ''}; the "
+                         f"file has {packing.n_particles} particles and {packing.n_contacts} "
+                         f"contacts, none left")
+    return network
+
+
+def packing_warnings(packing) -> list[str]:
+    """Oddities of a valid packing that a user should hear of."""
+    out = []
+    ratio = float(packing.r.max() / packing.r.min())
+    if ratio > RADIUS_RATIO_WARN:
+        out.append(f"{packing.source}: radius ratio r_max/r_min = {ratio:.3g} (> "
+                   f"{RADIUS_RATIO_WARN:g}): patch matrices may be ill-conditioned")
+    eta = float(np.pi * np.sum(packing.r**2) / np.prod(packing.box))
+    if eta > 1.0:
+        out.append(f"{packing.source}: packing fraction {eta:.4g} > 1: the disks overlap "
+                   f"more than a packing can")
+    return out
 
 
 def pin_node(network, particle: int, source) -> int:
@@ -69,7 +99,6 @@ def pin_node(network, particle: int, source) -> int:
         return int(np.argmin(network.particle))
     hit = np.flatnonzero(network.particle == particle)
     if not hit.size:
-        from granfem.errors import InputError
         raise InputError(source, "analysis.pin_particle",
                          f"a modelled particle (not a rattler or filtered out), got {particle}")
     return int(hit[0])
@@ -96,6 +125,34 @@ def clip_mechanism(moduli: Moduli, reference: Moduli) -> Moduli:
     k = 0.0 if abs(moduli.K) <= ZERO_MODULUS * abs(reference.K) else moduli.K
     g = 0.0 if abs(moduli.G) <= ZERO_MODULUS * abs(reference.G) else moduli.G
     return Moduli(K=k, G=g)
+
+
+OUTLIER_FACTOR = 10.0  # a prediction this many times the uniform-strain value is flagged
+
+
+def prediction_flags(m: Moduli, reference: Moduli, exact: Moduli | None,
+                     predictor: str) -> list[str]:
+    """What is suspicious about a sub-assembly prediction (in units of kn, as m).
+
+    Stress-based values are no bound and may be negative (the method's own failure on
+    loose networks at small or large kt/kn); energy-based ones are upper bounds of the
+    exact moduli (Eq. 9). Either way a user must be told."""
+    flags = []
+    for name in ("K", "G"):
+        value, ref = getattr(m, name), getattr(reference, name)
+        if not np.isfinite(value):
+            flags.append(f"{name} not finite")
+        elif value < 0:
+            flags.append(f"negative {name}")
+        elif ref > 0 and value > OUTLIER_FACTOR * ref:
+            flags.append(f"{name} above {OUTLIER_FACTOR:g}x the uniform-strain value")
+        if exact is not None and predictor == "energy":
+            bound = getattr(exact, name)
+            if value < bound * (1 - 1e-9) - 1e-12 * ref:
+                flags.append(f"energy-based {name} below the exact value (violates Eq. 9)")
+    if np.isfinite(m.nu) and not -1.0 <= m.nu <= 1.0:
+        flags.append(f"nu = {m.nu:.3g} outside [-1, 1]")
+    return flags
 
 
 def residual_status(system, solution, tol, log, ratio) -> dict:
@@ -204,7 +261,11 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
             write_fields(out_dir / f"global_kt{ratio:g}.xdmf", system, solution.fields,
                                 forces)
     if "subassembly" in methods:
-        records += run_subassembly(scene, system, ratio, exact, log, out_dir)
+        exact_moduli = None
+        if exact is not None:
+            exact_moduli = Moduli(moduli["stress"].K / kn, moduli["stress"].G / kn)
+        records += run_subassembly(scene, system, ratio, exact, log, out_dir,
+                                   Moduli(reference.K / kn, reference.G / kn), exact_moduli)
     if exact is not None:
         for vec in exact.values():
             vec.destroy()
@@ -212,7 +273,8 @@ def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
     return records
 
 
-def run_subassembly(scene, system, ratio, exact, log, out_dir) -> list[dict]:
+def run_subassembly(scene, system, ratio, exact, log, out_dir, reference: Moduli,
+                    exact_moduli: Moduli | None) -> list[dict]:
     """Section 3 predictions: every requested order and stiffness variant."""
     from granfem.solvers.subassembly import load_kernels, predict
 
@@ -228,10 +290,16 @@ def run_subassembly(scene, system, ratio, exact, log, out_dir) -> list[dict]:
             wall = prediction.wall_s + time.perf_counter() - t0
             for predictor in an["predictors"]:
                 m = response.stress_based if predictor == "stress" else response.energy_based
-                records.append(moduli_record(ratio, "subassembly", Moduli(m.K / kn, m.G / kn),
-                                             wall, order=order, predictor=predictor,
-                                             stiffness=stiffness,
-                                             diagnostics=prediction.diagnostics))
+                m = Moduli(m.K / kn, m.G / kn)
+                flags = prediction_flags(m, reference, exact_moduli, predictor)
+                if flags:
+                    log.warn(f"kt/kn = {ratio:g}, sub-assembly m = {order} {stiffness} "
+                             f"({predictor}): {', '.join(flags)} (K/kn = {m.K:.4g}, G/kn = "
+                             f"{m.G:.4g}; uniform strain K/kn = {reference.K:.4g}, G/kn = "
+                             f"{reference.G:.4g})")
+                records.append(moduli_record(ratio, "subassembly", m, wall, order=order,
+                                             predictor=predictor, stiffness=stiffness,
+                                             flags=flags, diagnostics=prediction.diagnostics))
             if scene["output"]["xdmf"]:
                 forces = {name: contact_forces(system.springs,
                                                system.relative_displacement(LOADINGS[name], f))
@@ -243,7 +311,7 @@ def run_subassembly(scene, system, ratio, exact, log, out_dir) -> list[dict]:
     return records
 
 
-def metadata(scene, network, comm, log) -> dict:
+def metadata(scene, network, comm, log, key) -> dict:
     import meshio
     import petsc4py
     import scipy
@@ -251,17 +319,33 @@ def metadata(scene, network, comm, log) -> dict:
     return {"granfem": granfem.__version__, "petsc": ".".join(map(str, PETSc.Sys.getVersion())),
             "petsc4py": petsc4py.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
             "meshio": meshio.__version__, "ranks": comm.Get_size(),
-            "petsc_options": PETSc.Options().getAll(), "scene_fingerprint": scenes.fingerprint(scene),
+            "petsc_options": PETSc.Options().getAll(), "scene_fingerprint": key,
             "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
                         **network.statistics()},
             "warnings": log.warnings}
+
+
+def fingerprint(scene: dict, packing) -> str:
+    """Resume key: the scene's settings (not its output, not its list of ratios) and the
+    packing's content (its arrays, wherever they came from)."""
+    return scenes.fingerprint(scene, content=packing_digest(packing))
+
+
+def packing_digest(packing) -> str:
+    digest = hashlib.sha256()
+    for array in (packing.box, packing.x, packing.r, packing.contacts, packing.shift):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()[:16]
 
 
 def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
     """Run a resolved scene; returns the records (also written to the output directory)."""
     log = Log(comm)
     out_dir = Path(scene["output"]["dir"])
-    network = build_network(load_packing(scene, comm), filtering=scene["packing"]["filter"])
+    packing = load_packing(scene, comm)
+    network = agreed(comm, model_network, packing, scene["packing"]["filter"])
+    for message in packing_warnings(packing):
+        log.warn(message)
     stats = network.statistics()
     log(f"granfem {granfem.__version__} on {comm.Get_size()} rank(s): {network.packing.source}")
     log(f"  {stats['particles']} particles ({stats['particles_in_file'] - stats['particles']} "
@@ -270,18 +354,14 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
     removed = stats["filtering"]["removed_contacts"]
     if scene["packing"]["filter"]:
         log("  filtering removed contacts: " + ", ".join(f"{k} {v}" for k, v in removed.items()))
-    pinned = pin_node(network, scene["analysis"]["pin_particle"], "scene")
-    fingerprint = scenes.fingerprint(scene)
-    records = []
-    previous = None if fresh else (read_results(out_dir) if comm.Get_rank() == 0 else None)
-    previous = comm.bcast(previous, root=0)
-    if previous and previous.get("metadata", {}).get("scene_fingerprint") == fingerprint:
-        records = previous["records"]
-    done = {r["kt_over_kn"] for r in records}
-    if comm.Get_rank() == 0:
-        atomic_write(out_dir / "scene.resolved.toml", scenes.to_toml(scene))
-    for ratio in scene["contact"]["kt_over_kn"]:
-        if ratio in done:
+    pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")
+    key = fingerprint(scene, packing)
+    ratios = scene["contact"]["kt_over_kn"]
+    records = agreed(comm, folder.prepare, out_dir, key, ratios, fresh, root=0)
+    agreed(comm, atomic_write, out_dir / "scene.resolved.toml", scenes.to_toml(scene), root=0)
+    done = {folder.ratio_label(r["kt_over_kn"]) for r in records}
+    for ratio in ratios:
+        if folder.ratio_label(ratio) in done:
             log(f"kt/kn = {ratio:g}: already in {out_dir / 'results.json'}, skipped (resume)")
             continue
         log(f"kt/kn = {ratio:g}")
@@ -297,13 +377,12 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
             if rec["method"] == "subassembly":
                 label += f" m={rec['order']} {rec['stiffness']}"
             pred = f" ({rec['predictor']})" if rec["predictor"] else ""
+            flags = f"  FLAGGED: {', '.join(rec['flags'])}" if rec.get("flags") else ""
             log(f"  {label:<27}{pred:<9} K/kn = {rec['K']:.6g}  G/kn = {rec['G']:.6g}"
-                f"  [{rec['wall_s']:.2f} s]")
+                f"  [{rec['wall_s']:.2f} s]{flags}")
         records += new
         records.sort(key=lambda r: tuple(str(x) for x in record_key(r)))
-        meta = metadata(scene, network, comm, log)
-        if comm.Get_rank() == 0:
-            write_results(out_dir, records, meta)
-        comm.Barrier()  # every rank returns only once the files are on disk
+        meta = metadata(scene, network, comm, log, key)
+        agreed(comm, write_results, out_dir, records, meta, root=0)
     log(f"results in {out_dir}")
     return records

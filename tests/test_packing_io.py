@@ -61,7 +61,7 @@ def test_branch_vector_uses_the_periodic_image(tmp_path):
      "each contact once"),
     ({"contacts": np.array([[0, 1], [0, 2]]), "shift": np.array([[0, 0], [0, 0]])}, "shift",
      "no longer than 1.5"),
-    ({"x": np.array([[1.0, 1.0], [1.0, 1.0], [9.5, 1.0]])}, "contacts", "non-zero length"),
+    ({"x": np.array([[1.0, 1.0], [1.0, 1.0], [9.5, 1.0]])}, "x", "distinct disk centres"),
     ({"contacts": np.array([[0.5, 1], [0, 2]])}, "contacts", "integer"),
     ({"fn": np.ones(3)}, "fn", "shape"),
     ({"ft": np.array([1.0, np.nan])}, "ft", "finite"),

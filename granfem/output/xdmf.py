@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 from petsc4py import PETSc
 
+from granfem.errors import agreed
+
 
 def gather_vec(vec: PETSc.Vec) -> np.ndarray | None:
     """The whole Vec on rank 0 (None elsewhere)."""
@@ -59,7 +61,7 @@ def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
     comm, lay, nw = system.comm, system.layout, system.network
     path = Path(path)
     paths = [path.with_name(f"{path.stem}_{part}.xdmf") for part in ("particles", "contacts")]
-    point_data, cell_data = {}, {}
+    point_data = {}
     for name, vec in fields.items():
         full = gather_vec(vec)
         if full is not None:
@@ -78,32 +80,38 @@ def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
         full = gather_rows(comm, f, system.owned, nw.n_contacts)
         if full is not None:
             forces[name] = full
-    if comm.Get_rank() == 0:
-        tail, head = nw.contacts.T
-        head_point = nw.position[tail] + nw.branch
-        crosses = np.any(np.abs(head_point - nw.position[head]) > 1e-9 * nw.packing.box, axis=1)
-        image_of = head[crosses]
-        points = np.zeros((nw.n_nodes + len(image_of), 3))
-        points[: nw.n_nodes, :2] = nw.position
-        points[nw.n_nodes:, :2] = head_point[crosses]
-        line_head = head.copy()
-        line_head[crosses] = nw.n_nodes + np.arange(len(image_of))
-        source = np.concatenate([np.arange(nw.n_nodes), image_of])
-        point_data = {k: v[source] for k, v in point_data.items()}
-        point_data["radius"] = nw.radius[source]
-        point_data["particle"] = nw.particle[source].astype(np.float64)
-        point_data["image"] = (np.arange(len(source)) >= nw.n_nodes).astype(np.float64)
-        for name, f in forces.items():
-            cell_data[f"fn_{name}"] = [f[:, 0]]
-            cell_data[f"ft_{name}"] = [f[:, 1] if f.shape[1] > 1 else np.zeros(nw.n_contacts)]
-        real = {k: v[: nw.n_nodes] for k, v in point_data.items()}
-        _write_atomic(paths[0], meshio.Mesh(points[: nw.n_nodes],
-                                            [("vertex", np.arange(nw.n_nodes)[:, None])],
-                                            point_data=real))
-        _write_atomic(paths[1], meshio.Mesh(points, [("line", np.column_stack([tail, line_head]))],
-                                            point_data=point_data, cell_data=cell_data))
-    comm.Barrier()
+    agreed(comm, _write_meshes, paths, nw, point_data, forces, root=0)
     return paths
+
+
+def _write_meshes(paths, nw, point_data, forces) -> None:
+    """Rank 0: the particle and contact meshes (periodic images for wrapped contacts)."""
+    import meshio
+
+    cell_data = {}
+    tail, head = nw.contacts.T
+    head_point = nw.position[tail] + nw.branch
+    crosses = np.any(np.abs(head_point - nw.position[head]) > 1e-9 * nw.packing.box, axis=1)
+    image_of = head[crosses]
+    points = np.zeros((nw.n_nodes + len(image_of), 3))
+    points[: nw.n_nodes, :2] = nw.position
+    points[nw.n_nodes:, :2] = head_point[crosses]
+    line_head = head.copy()
+    line_head[crosses] = nw.n_nodes + np.arange(len(image_of))
+    source = np.concatenate([np.arange(nw.n_nodes), image_of])
+    point_data = {k: v[source] for k, v in point_data.items()}
+    point_data["radius"] = nw.radius[source]
+    point_data["particle"] = nw.particle[source].astype(np.float64)
+    point_data["image"] = (np.arange(len(source)) >= nw.n_nodes).astype(np.float64)
+    for name, f in forces.items():
+        cell_data[f"fn_{name}"] = [f[:, 0]]
+        cell_data[f"ft_{name}"] = [f[:, 1] if f.shape[1] > 1 else np.zeros(nw.n_contacts)]
+    real = {k: v[: nw.n_nodes] for k, v in point_data.items()}
+    _write_atomic(paths[0], meshio.Mesh(points[: nw.n_nodes],
+                                        [("vertex", np.arange(nw.n_nodes)[:, None])],
+                                        point_data=real))
+    _write_atomic(paths[1], meshio.Mesh(points, [("line", np.column_stack([tail, line_head]))],
+                                        point_data=point_data, cell_data=cell_data))
 
 
 def _write_atomic(path: Path, mesh) -> None:

@@ -82,16 +82,17 @@ class Packing:
         bad = np.flatnonzero(r <= 0)
         if bad.size:
             raise InputError(src, "r", f"radii > 0, got r[{bad[0]}] = {r[bad[0]]}")
+        _check_geometry(src, x, r, box)
         if m:
-            bad = np.flatnonzero((contacts < 0) | (contacts >= n))
+            bad = np.flatnonzero(np.any((contacts < 0) | (contacts >= n), axis=1))
             if bad.size:
-                i = bad[0] // 2
-                raise InputError(src, "contacts", f"indices in [0, {n}), got contacts[{i}] = "
-                                 f"{contacts[i].tolist()}")
+                raise InputError(src, "contacts", f"indices in [0, {n}), but contacts "
+                                 f"{_few(bad)} are not, e.g. contacts[{bad[0]}] = "
+                                 f"{contacts[bad[0]].tolist()}")
             bad = np.flatnonzero(contacts[:, 0] == contacts[:, 1])
             if bad.size:
-                raise InputError(src, "contacts", f"no self-contacts, got contacts[{bad[0]}] = "
-                                 f"{contacts[bad[0]].tolist()}")
+                raise InputError(src, "contacts", f"no self-contacts, but contacts {_few(bad)} "
+                                 f"are, e.g. contacts[{bad[0]}] = {contacts[bad[0]].tolist()}")
             _check_duplicates(src, contacts, shift)
         self.box, self.x, self.r, self.contacts, self.shift = box, x, r, contacts, shift
         for name, value in self.extra.items():
@@ -162,8 +163,32 @@ def _check_duplicates(src, contacts, shift):
     if np.any(counts > 1):
         dup_key = key[first[np.argmax(counts > 1)]]
         where = np.flatnonzero(np.all(key == dup_key, axis=1))
-        raise InputError(src, "contacts", f"each contact once, but contacts {where.tolist()} "
-                         f"are all the pair {dup_key[:2].tolist()} with image {dup_key[2:].tolist()}")
+        raise InputError(src, "contacts", f"each contact once, but contacts "
+                         f"{_few(where)} are all the pair {dup_key[:2].tolist()} with image "
+                         f"{dup_key[2:].tolist()} ({int(np.sum(counts > 1))} pairs repeated)")
+
+
+def _few(indices, shown=5) -> str:
+    """The first few of many indices and their count, for an error message."""
+    indices = np.asarray(indices).ravel()
+    head = ", ".join(str(int(i)) for i in indices[:shown])
+    return f"[{head}]" if len(indices) <= shown else f"[{head}, ...] ({len(indices)} in all)"
+
+
+def _check_geometry(src, x, r, box):
+    """No disk wider than the periodic box; no two disks with the same centre."""
+    wide = np.flatnonzero(2 * r > box.min())
+    if wide.size:
+        raise InputError(src, "r", f"disks narrower than the box ({box.tolist()}), but disks "
+                         f"{_few(wide)} have diameters up to {2 * r[wide].max():.6g}")
+    from scipy.spatial import cKDTree
+
+    tol = 1e-9 * float(np.mean(r))
+    pairs = cKDTree(np.mod(x, box), boxsize=box).query_pairs(tol, output_type="ndarray")
+    if len(pairs):
+        raise InputError(src, "x", f"distinct disk centres, but {len(pairs)} pairs coincide "
+                         f"within {tol:.3g}, e.g. disks {pairs[0].tolist()} at "
+                         f"{x[pairs[0, 0]].tolist()}")
 
 
 def read_packing(path) -> Packing:
@@ -181,33 +206,55 @@ def read_packing(path) -> Packing:
 
 
 def _read_arrays(path: Path):
-    with open(path, "rb") as f:
-        magic = f.read(8)
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(8)
+    except OSError as exc:
+        raise InputError(path, "file", f"a readable packing file ({exc.strerror})") from None
     if magic == b"\x89HDF\r\n\x1a\n":
-        import h5py
+        return _read_hdf5(path)
+    if magic[:4] == b"PK\x03\x04":
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                arrays = {name: npz[name] for name in npz.files}
+        except (ValueError, zipfile.BadZipFile, OSError, EOFError) as exc:
+            raise InputError(path, "file", f"a readable NPZ archive ({exc})") from None
+        attrs = _json_attr(path, "attrs_json", arrays.pop("attrs_json")) if "attrs_json" in \
+            arrays else {}
+        return arrays, attrs
+    raise InputError(path, "file", "an HDF5 or NPZ file (its first bytes are neither)")
 
-        arrays, attrs = {}, {}
+
+def _read_hdf5(path: Path):
+    import h5py
+
+    arrays, attrs = {}, {}
+    try:
         with h5py.File(path, "r") as h5:
             for name, item in h5.items():
                 if isinstance(item, h5py.Dataset):
                     arrays[name] = item[()]
             for name, value in h5.attrs.items():
                 if isinstance(value, bytes):
-                    value = value.decode()
+                    value = value.decode(errors="replace")
                 if name.endswith(".json"):
-                    attrs[name[: -len(".json")]] = json.loads(value)
+                    attrs[name[: -len(".json")]] = _json_attr(path, name, value)
                 else:
                     attrs[name] = value.item() if isinstance(value, np.generic) else value
-        return arrays, attrs
-    if magic[:4] == b"PK\x03\x04":
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {name: npz[name] for name in npz.files}
-        except (ValueError, zipfile.BadZipFile, OSError) as exc:
-            raise InputError(path, "file", f"a readable NPZ archive ({exc})") from None
-        attrs = json.loads(str(arrays.pop("attrs_json"))) if "attrs_json" in arrays else {}
-        return arrays, attrs
-    raise InputError(path, "file", "an HDF5 or NPZ file (its first bytes are neither)")
+    except InputError:
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+        raise InputError(path, "file", f"a readable HDF5 file (corrupt or truncated? "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") \
+            from None
+    return arrays, attrs
+
+
+def _json_attr(path, name, value):
+    try:
+        return json.loads(str(value))
+    except json.JSONDecodeError as exc:
+        raise InputError(path, name, f"a JSON string ({exc})") from None
 
 
 def write_packing(path, packing: Packing) -> Path:

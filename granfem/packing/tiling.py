@@ -7,13 +7,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from granfem.errors import InputError
 from granfem.packing.io import Packing
+
+MAX_DOFS = 2**31 - 1  # PETSc's IntType here is 32-bit: three DOFs per particle must fit
 
 
 def tile(packing: Packing, kx: int, ky: int | None = None) -> Packing:
     """Copy (i, j) of particle p is particle (i * ky + j) * N + p, shifted by (i Lx, j Ly)."""
     ky = kx if ky is None else ky
     n, box = packing.n_particles, packing.box
+    if kx < 1 or ky < 1 or 3 * n * kx * ky > MAX_DOFS:
+        raise InputError(packing.source, "packing.tile", f"copies kx, ky >= 1 with at most "
+                         f"{MAX_DOFS // 3:,} particles in all (PETSc's 32-bit indices), got "
+                         f"{kx} x {ky} copies of {n:,} particles")
     new_box = box * np.array([kx, ky])
     i, j = np.meshgrid(np.arange(kx), np.arange(ky), indexing="ij")
     i, j = i.ravel(), j.ravel()

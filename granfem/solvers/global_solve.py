@@ -31,7 +31,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from granfem.errors import SolverError
+from granfem.errors import SolverError, collective
 from granfem.model.equilibrium import residual_parts, section4_residual
 from granfem.moduli import LOADINGS, contact_forces
 from granfem.solvers.system import GlobalSystem
@@ -57,32 +57,55 @@ class Solution:
     options: dict = field(default_factory=dict)
 
 
-def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
-    """Set the defaults, then the scene's options, then the command line's (which win).
+class InsertedOptions:
+    """Options put into the PETSc database under a prefix for the life of one solver.
 
-    Scene options are put into the database under the prefix only where the command line
-    says nothing, and taken out again after ``setFromOptions``: nothing leaks."""
+    Firedrake's ``OptionsManager.inserted_options`` pattern: the scene's options go in
+    where the command line says nothing (the command line wins), stay there while the
+    solver is set up and used (MUMPS reads its ICNTL options at ``PCSetUp``, after
+    ``KSPSetFromOptions``), and are taken out when it is destroyed: nothing leaks into
+    the next solver."""
+
+    def __init__(self, prefix: str, options: dict):
+        self.prefix, self.options, self.added = prefix, dict(options), []
+
+    def insert(self):
+        db = PETSc.Options()
+        for key, value in self.options.items():
+            name = self.prefix + key
+            if not db.hasName(name):
+                db[name] = str(value)
+                self.added.append(name)
+
+    def remove(self):
+        db = PETSc.Options()
+        for name in self.added:
+            db.delValue(name)
+        self.added = []
+
+
+def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
+    """Set the defaults, then ``ksp.setFromOptions()`` (the database holds the scene's
+    and the command line's options); returns the options in effect."""
     db = PETSc.Options()
     ksp.setType(DEFAULTS["ksp_type"])
     pc = ksp.getPC()
     pc.setType(DEFAULTS["pc_type"])
     pc.setFactorSolverType(DEFAULTS["pc_factor_mat_solver_type"])
-    added = []
-    for key, value in options.items():
-        name = PREFIX + key
-        if not db.hasName(name):
-            db[name] = str(value)
-            added.append(name)
     ksp.setFromOptions()
     factor_key = PREFIX + "pc_factor_mat_solver_type"
     if pc.getType() in ("lu", "cholesky") and not db.hasName(factor_key):
         pc.setFactorSolverType(DEFAULTS["pc_factor_mat_solver_type"])  # survive a new pc_type
-    for name in added:
-        db.delValue(name)
     resolved = {"ksp_type": ksp.getType(), "pc_type": pc.getType()}
     if pc.getType() in ("lu", "cholesky"):
         resolved["pc_factor_mat_solver_type"] = pc.getFactorSolverType()
     return {**resolved, **{k: str(v) for k, v in options.items()}}
+
+
+def petsc_message(exc: PETSc.Error) -> str:
+    """The one line of a PETSc error that says what went wrong (its last line)."""
+    lines = [line.split("] ", 1)[-1].strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[-1] if lines else f"PETSc error code {exc.ierr}"
 
 
 class GlobalSolver:
@@ -91,7 +114,7 @@ class GlobalSolver:
     def __init__(self, system: GlobalSystem, pin_node: int = 0, options: dict | None = None):
         self.system = system
         lay = system.layout
-        t0 = time.perf_counter()
+        self._t0 = time.perf_counter()
         self.matrix = system.matrix.duplicate(copy=True)
         self.pinned = (lay.d * pin_node + np.arange(2)).astype(PETSc.IntType)
         mine = self.pinned[(self.pinned >= lay.dof_start) & (self.pinned < lay.dof_end)]
@@ -104,6 +127,16 @@ class GlobalSolver:
         self.workspace_percent = MUMPS_WORKSPACE_PERCENT
         # one share of the cores per rank: BLAS threads of several ranks must not contend
         self.blas_threads = threads_per_rank(system.comm)
+        self._scope = InsertedOptions(PREFIX, options)
+        self._scope.insert()
+        self.ksp = None
+        try:
+            self._set_up(options)
+        except BaseException:
+            self.destroy()
+            raise
+
+    def _set_up(self, options: dict):
         self._factorise(options)
         # near a mechanism (k_t/k_n -> 0) the null and delayed pivots can exhaust MUMPS's
         # workspace estimate (INFOG(1) = -8 or -9, which depends on the pivot sequence): the
@@ -114,14 +147,19 @@ class GlobalSolver:
             self.ksp.destroy()
             self.workspace_percent = max(4 * self.workspace_percent, 20)
             self._factorise(options)
-        self.setup_s = time.perf_counter() - t0
+        self.setup_s = time.perf_counter() - self._t0
         self.floppy_modes = self.infog(28) if self.mumps else None
 
     def _factorise(self, options: dict):
         self.ksp = PETSc.KSP().create(comm=self.system.comm)
         self.ksp.setOptionsPrefix(PREFIX)
         self.ksp.setOperators(self.matrix)
-        self.options = apply_options(self.ksp, options)
+        try:
+            self.options = apply_options(self.ksp, options)
+        except PETSc.Error as exc:
+            scene = f", scene options {options}" if options else ""
+            raise collective(SolverError(f"global solver (options prefix -{PREFIX}{scene}): "
+                                         f"{petsc_message(exc)}")) from None
         self.ksp.setErrorIfNotConverged(False)
         pc = self.ksp.getPC()
         self.mumps = pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
@@ -131,8 +169,12 @@ class GlobalSolver:
             factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
             factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
             factor.setMumpsIcntl(7, MUMPS_ORDERING)
-        with blas_threads(self.blas_threads):
-            self.ksp.setUp()
+        try:
+            with blas_threads(self.blas_threads):
+                self.ksp.setUp()
+        except PETSc.Error as exc:
+            raise collective(SolverError(f"setting up the global solver {self.options}: "
+                                         f"{petsc_message(exc)}")) from None
 
     def infog(self, i: int) -> int:
         """MUMPS's global information INFOG(i) of the factorisation."""
@@ -154,14 +196,17 @@ class GlobalSolver:
                 detail = (f"; MUMPS INFOG(1) = {self.infog(1)}, INFOG(2) = {self.infog(2)} "
                           f"with ICNTL(14) = {self.workspace_percent} (MUMPS users' guide, "
                           f"'Error diagnostics')")
-            raise SolverError(f"global KSP ({self.options}) did not converge: reason {reason} "
-                              f"after {self.ksp.getIterationNumber()} iterations{detail}")
+            raise collective(SolverError(
+                f"global KSP ({self.options}) did not converge: reason {reason} after "
+                f"{self.ksp.getIterationNumber()} iterations{detail}"))
         remove_mean_translation(x, self.system.layout)
         return x, self.ksp.getIterationNumber()
 
     def destroy(self):
-        self.ksp.destroy()
+        if self.ksp is not None:
+            self.ksp.destroy()
         self.matrix.destroy()
+        self._scope.remove()
 
 
 def remove_mean_translation(x: PETSc.Vec, layout) -> None:
@@ -197,16 +242,17 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
                  options: dict | None = None) -> Solution:
     """Factorise once, solve every loading, measure the equilibrium residual of each."""
     solver = GlobalSolver(system, pin_node=pin_node, options=options)
-    fields, res_f, res_m, its = {}, {}, {}, {}
-    t0 = time.perf_counter()
-    for name in loadings:
-        fields[name], its[name] = solver.solve(LOADINGS[name])
-    solve_s = time.perf_counter() - t0
-    for name in loadings:
-        res_f[name], res_m[name] = equilibrium_residual(system, LOADINGS[name], fields[name])
-    solution = Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
+    try:
+        fields, res_f, res_m, its = {}, {}, {}, {}
+        t0 = time.perf_counter()
+        for name in loadings:
+            fields[name], its[name] = solver.solve(LOADINGS[name])
+        solve_s = time.perf_counter() - t0
+        for name in loadings:
+            res_f[name], res_m[name] = equilibrium_residual(system, LOADINGS[name], fields[name])
+        return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
                         floppy_modes=solver.floppy_modes, iterations=its,
                         timings={"setup_s": solver.setup_s, "solve_s": solve_s},
                         options=solver.options)
-    solver.destroy()
-    return solution
+    finally:
+        solver.destroy()  # also takes the scene's options out of the database
