@@ -52,23 +52,30 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from granfem.timing import Phases
+
+    phases = Phases()
     argv = sys.argv[1:] if argv is None else argv
     args, petsc_args = parser().parse_known_args(argv)
     unknown = [a for a in petsc_args if a.startswith("--")]
     if unknown:
         parser().error(f"unrecognized arguments: {' '.join(unknown)}")
-    import petsc4py
+    phases.since_start("startup")  # the interpreter, granfem.cli and the arguments
+    with phases("imports"):
+        import petsc4py
 
-    petsc4py.init([sys.argv[0]] + petsc_args)
-    from mpi4py import MPI
+        petsc4py.init([sys.argv[0]] + petsc_args)
+        from mpi4py import MPI
 
-    from granfem import scene as scenes
-    from granfem.errors import GranfemError, agreed
-    from granfem.study import run
+        from granfem import scene as scenes
+        from granfem.errors import GranfemError, agreed
+        from granfem.study import run
 
     comm = MPI.COMM_WORLD
     try:
-        run(agreed(comm, scenes.load, args.scene), comm=comm, fresh=args.fresh)
+        with phases("scene"):
+            scene = agreed(comm, scenes.load, args.scene)
+        run(scene, comm=comm, fresh=args.fresh, phases=phases)
     except GranfemError as exc:
         return fail(comm, f"granfem: error: {exc}", exc.collective)
     except KeyboardInterrupt:

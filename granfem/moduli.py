@@ -1,14 +1,10 @@
 """Macroscopic stress, energy and elastic moduli from a particle field (Section 2, Eqs. 2-21).
 
-The loadings are the displacement gradients of Eq. 18 (alpha_mag = 1: the model is linear)
-and a third, simple shear, for the full stiffness tensor:
-
-- ``K``: alpha = I (isotropic compression; tr eps = 2),
-- ``G``: alpha = diag(-1, 1) (pure shear; eps_11 - eps_22 = -2),
-- ``S``: alpha = [[0, 1/2], [1/2, 0]] (eps_12 = 1/2, engineering shear gamma_12 = 1).
-
-Stress-based moduli use Eq. 2 with Eq. 19; energy-based ones the energy density of Eq. 5
-with Pi = M eps_ij eps_ij (Eq. 9; eps_ij eps_ij = 2 for both Eq. 18 loadings).
+The loadings are those of Eq. 18 (granfem.model.loadings). Stress-based moduli use Eq. 2
+with Eq. 19; energy-based ones the energy density of Eq. 5 with Pi = M eps_ij eps_ij
+(Eq. 9; eps_ij eps_ij = 2 for both Eq. 18 loadings). A field may carry any subset of the
+loadings: K alone gives the bulk modulus, G alone the shear modulus, K, G and S the full
+stiffness tensor. Fields are numpy arrays of a rank's owned DOFs (granfem.solvers.system).
 """
 
 from __future__ import annotations
@@ -18,35 +14,37 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from mpi4py import MPI
 
-LOADINGS = {
-    "K": np.array([[1.0, 0.0], [0.0, 1.0]]),
-    "G": np.array([[-1.0, 0.0], [0.0, 1.0]]),
-    "S": np.array([[0.0, 0.5], [0.5, 0.0]]),
-}
+from granfem.model.element import contact_forces
+from granfem.model.loadings import LOADINGS
 
 
 @dataclass(frozen=True)
 class Moduli:
-    """Bulk and shear moduli and the Young's modulus and Poisson ratio of Eq. 20."""
+    """Bulk and shear moduli and the Young's modulus and Poisson ratio of Eq. 20 (None
+    where the loading was not solved: Y and nu need both)."""
 
-    K: float
-    G: float
+    K: float | None
+    G: float | None
 
     @property
-    def nu(self) -> float:
+    def nu(self) -> float | None:
+        if self.K is None or self.G is None:
+            return None
         return (self.K - self.G) / (self.K + self.G) if self.K + self.G != 0 else float("nan")
 
     @property
-    def Y(self) -> float:
+    def Y(self) -> float | None:
+        if self.K is None or self.G is None:
+            return None
         return 4 * self.K * self.G / (self.K + self.G) if self.K + self.G != 0 else 0.0
+
+    def scaled(self, factor: float) -> Moduli:
+        """The moduli divided by ``factor`` (e.g. kn, for moduli in units of kn)."""
+        return Moduli(K=None if self.K is None else self.K / factor,
+                      G=None if self.G is None else self.G / factor)
 
     def as_dict(self) -> dict:
         return {**asdict(self), "nu": self.nu, "Y": self.Y}
-
-
-def contact_forces(springs: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """(f_n, f_t) in contact coordinates from Delta (Eq. 4)."""
-    return delta * springs
 
 
 def stress(system, delta: np.ndarray) -> np.ndarray:
@@ -67,15 +65,17 @@ def energy_density(system, delta: np.ndarray) -> float:
     return system.comm.allreduce(local, op=MPI.SUM) / system.network.area
 
 
-def bulk_shear_from_stress(sigma_k: np.ndarray, sigma_g: np.ndarray) -> Moduli:
-    """Eq. 19 for the loadings of Eq. 18 with alpha_mag = 1."""
-    return Moduli(K=(sigma_k[0, 0] + sigma_k[1, 1]) / 4.0,
-                  G=(sigma_g[0, 0] - sigma_g[1, 1]) / -4.0)
+def bulk_shear_from_stress(sigma: dict) -> Moduli:
+    """Eq. 19 for the loadings of Eq. 18 with alpha_mag = 1 (those of ``sigma``)."""
+    k = (sigma["K"][0, 0] + sigma["K"][1, 1]) / 4.0 if "K" in sigma else None
+    g = (sigma["G"][0, 0] - sigma["G"][1, 1]) / -4.0 if "G" in sigma else None
+    return Moduli(K=None if k is None else float(k), G=None if g is None else float(g))
 
 
-def bulk_shear_from_energy(pi_k: float, pi_g: float) -> Moduli:
+def bulk_shear_from_energy(energy: dict) -> Moduli:
     """Eq. 9: Pi = M eps_ij eps_ij, eps_ij eps_ij = 2 for both loadings of Eq. 18."""
-    return Moduli(K=pi_k / 2.0, G=pi_g / 2.0)
+    return Moduli(K=energy["K"] / 2.0 if "K" in energy else None,
+                  G=energy["G"] / 2.0 if "G" in energy else None)
 
 
 def stiffness_tensor(sigma: dict) -> np.ndarray:
@@ -125,20 +125,21 @@ class FieldResponse:
     energy: dict           # loading -> Pi (Eq. 5)
     stress_based: Moduli   # Eq. 19
     energy_based: Moduli   # Eq. 9
-    tensor: np.ndarray     # 3x3 Voigt stiffness (needs loading S)
-    anisotropy: float
+    tensor: np.ndarray | None  # 3x3 Voigt stiffness (needs the loadings K, G and S)
+    anisotropy: float | None
 
 
 def evaluate(system, fields: dict) -> FieldResponse:
-    """Stress, energy and moduli of a field: ``fields`` maps loading name -> fluctuation Vec
-    (None for the mean field). Needs the loadings K and G; S adds the full tensor."""
+    """Stress, energy and moduli of a field: ``fields`` maps loading name -> fluctuation
+    (owned-DOF array, None for the mean field). K and/or G give those moduli; K, G and S
+    add the full tensor."""
     sigma, energy = {}, {}
     for name, field in fields.items():
         delta = system.relative_displacement(LOADINGS[name], field)
         sigma[name], energy[name] = stress(system, delta), energy_density(system, delta)
-    tensor = stiffness_tensor(sigma) if "S" in sigma else np.full((3, 3), np.nan)
-    anisotropy = isotropic_projection(tensor)[1] if "S" in sigma else float("nan")
-    return FieldResponse(sigma=sigma, energy=energy,
-                         stress_based=bulk_shear_from_stress(sigma["K"], sigma["G"]),
-                         energy_based=bulk_shear_from_energy(energy["K"], energy["G"]),
-                         tensor=tensor, anisotropy=anisotropy)
+    full = all(name in sigma for name in LOADINGS)
+    tensor = stiffness_tensor(sigma) if full else None
+    anisotropy = isotropic_projection(tensor)[1] if full else None
+    return FieldResponse(sigma=sigma, energy=energy, stress_based=bulk_shear_from_stress(sigma),
+                         energy_based=bulk_shear_from_energy(energy), tensor=tensor,
+                         anisotropy=anisotropy)

@@ -73,6 +73,17 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             "pinned in the global solve (-1: the first modelled particle)"),
         "residual_tol": Key("float", 1e-8, "largest acceptable equilibrium residual (Section 4 "
                             "measure) of the global solve; larger is reported with its cause"),
+        "quantities": Key("list[str]", ["K", "G"], "what to compute: K (bulk modulus, one "
+                          "loading), G (shear modulus, one loading), both, or tensor (the full "
+                          "stiffness tensor and its anisotropy: three loadings)",
+                          choices=("K", "G", "tensor")),
+        "compare_exact": Key("bool", False, "also run the global solve when it is not among "
+                             "the methods, to compare the predictions with the exact field "
+                             "(error columns, sub-assembly deviation statistics); its rows "
+                             "are not reported unless 'global' is a method"),
+        "diagnostics": Key("bool", False, "sub-assembly: the condition number of every patch "
+                           "and the eigenmode of the worst one (one eigenvalue pass over all "
+                           "patches; counted in the row's time)"),
     },
     "solver": {
         "options": Key("options", {}, "PETSc options for the global KSP, without the "
@@ -81,7 +92,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "output": {
         "dir": Key("path", "results", "output directory"),
-        "xdmf": Key("bool", True, "write XDMF + HDF5 fields of every global solve"),
+        "xdmf": Key("bool", False, "write XDMF + HDF5 fields (for ParaView) of every global "
+                    "solve and sub-assembly order"),
     },
 }
 
@@ -182,8 +194,10 @@ def _check_values(src, scene):
     an = scene["analysis"]
     if not an["methods"]:
         raise InputError(src, "analysis.methods", f"at least one of {list(METHODS)}")
+    if not an["quantities"]:
+        raise InputError(src, "analysis.quantities", "at least one of K, G, tensor")
     lists = [("contact", "kt_over_kn"), ("analysis", "methods"), ("analysis", "orders"),
-             ("analysis", "predictors"), ("analysis", "stiffness")]
+             ("analysis", "predictors"), ("analysis", "stiffness"), ("analysis", "quantities")]
     for section, name in lists:
         values = scene[section][name]
         repeated = sorted({v for v in values if values.count(v) > 1}, key=str)

@@ -1,40 +1,38 @@
 """A study: one scene, every requested stiffness ratio and method, results on disk.
 
-For each k_t/k_n the runner builds the global system once and computes, as asked:
-``global`` (the exact response, Section 4's "DEM"), ``mean_field`` (Eq. 21),
-``mean_field_exact`` (the affine field over the actual contacts) and ``subassembly``
-(Section 3, every order and stiffness variant). Results are rewritten atomically after
-each stiffness ratio, so an interrupted study loses at most the ratio in progress and,
-run again with the same scene, resumes after the last finished one.
+The runner reads (or generates) the packing, builds the modelled network (rattlers and,
+if asked, the Section 4 filtering removed) and, for each k_t/k_n, computes the requested
+methods only (granfem.methods). Results are rewritten atomically after each stiffness
+ratio, so an interrupted study loses at most the ratio in progress and, run again with
+the same scene, resumes after the last finished one. ``results.json`` says what was
+modelled and what was skipped, and where the run's time went (granfem.timing).
 """
 
 from __future__ import annotations
 
 import hashlib
-import time
+import sys
+from importlib import metadata as dist
 from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import granfem
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
-from granfem.model.network import build_network
-from granfem.moduli import LOADINGS, Moduli, contact_forces, evaluate, uniform_strain_isotropic
-from granfem.output.xdmf import write_fields
+from granfem.methods import RatioStudy
+from granfem.model.loadings import loadings_for
+from granfem.model.network import network_of
 from granfem.output import folder
 from granfem.output.results import atomic_write, record_key, write_results
+from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
 from granfem.packing.readers import read_any
 from granfem.packing.tiling import tile
-from granfem.solvers.global_solve import solve_global
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.timing import Phases
 
 RADIUS_RATIO_WARN = 100.0  # radius ratios above this are warned of
-ZERO_MODULUS = 1e-12  # |M| below this fraction of the mean-field value is a mechanism's zero
-EPS = np.finfo(float).eps
 
 
 class Log:
@@ -44,7 +42,8 @@ class Log:
         self.comm, self.warnings = comm, []
 
     def __call__(self, message: str):
-        PETSc.Sys.Print(message, comm=self.comm)
+        if self.comm.Get_rank() == 0:
+            print(message, flush=True)
 
     def warn(self, message: str):
         self.warnings.append(message)
@@ -68,13 +67,13 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
     return agreed(comm, tile, packing, kx, ky) if (kx, ky) != (1, 1) else packing
 
 
-def model_network(packing, filtering: bool):
+def model_network(packing, result):
     """The modelled network; one without contacts is an input error."""
-    network = build_network(packing, filtering=filtering)
+    network = network_of(packing, result)
     if network.n_contacts == 0:
         raise InputError(packing.source, "contacts", f"a network with contacts after "
-                         f"removing rattlers{' and filtering' if filtering else ''}; the "
-                         f"file has {packing.n_particles} particles and {packing.n_contacts} "
+                         f"removing rattlers and unstable contacts; the file has "
+                         f"{packing.n_particles} particles and {packing.n_contacts} "
                          f"contacts, none left")
     return network
 
@@ -104,285 +103,131 @@ def pin_node(network, particle: int, source) -> int:
     return int(hit[0])
 
 
-def moduli_record(ratio, method, moduli: Moduli, wall_s, **extra) -> dict:
-    return {"kt_over_kn": ratio, "method": method, "order": extra.pop("order", None),
-            "predictor": extra.pop("predictor", None), "stiffness": extra.pop("stiffness", None),
-            **moduli.as_dict(), "wall_s": wall_s, **extra}
-
-
-def maxwell_floppy_modes(system) -> int:
-    """Maxwell's lower bound on the floppy modes of the pinned network: degrees of freedom
-    less the two pinned translations less the constraints (one per contact with k_t = 0,
-    two with k_t > 0). Exact when the network carries no state of self-stress (checked
-    against the dense null space in tests/test_extremes.py)."""
-    lay = system.layout
-    per_contact = 1 if lay.d == 2 else 2
-    return max(0, lay.n_dofs - 2 - per_contact * system.network.n_contacts)
-
-
-def clip_mechanism(moduli: Moduli, reference: Moduli) -> Moduli:
-    """Set moduli that are zero within round-off (a mechanism) to exactly zero."""
-    k = 0.0 if abs(moduli.K) <= ZERO_MODULUS * abs(reference.K) else moduli.K
-    g = 0.0 if abs(moduli.G) <= ZERO_MODULUS * abs(reference.G) else moduli.G
-    return Moduli(K=k, G=g)
-
-
-OUTLIER_FACTOR = 10.0  # a prediction this many times the uniform-strain value is flagged
-
-
-def prediction_flags(m: Moduli, reference: Moduli, exact: Moduli | None,
-                     predictor: str) -> list[str]:
-    """What is suspicious about a sub-assembly prediction (in units of kn, as m).
-
-    Stress-based values are no bound and may be negative (the method's own failure on
-    loose networks at small or large kt/kn); energy-based ones are upper bounds of the
-    exact moduli (Eq. 9). Either way a user must be told."""
-    flags = []
-    for name in ("K", "G"):
-        value, ref = getattr(m, name), getattr(reference, name)
-        if not np.isfinite(value):
-            flags.append(f"{name} not finite")
-        elif value < 0:
-            flags.append(f"negative {name}")
-        elif ref > 0 and value > OUTLIER_FACTOR * ref:
-            flags.append(f"{name} above {OUTLIER_FACTOR:g}x the uniform-strain value")
-        if exact is not None and predictor == "energy":
-            bound = getattr(exact, name)
-            if value < bound * (1 - 1e-9) - 1e-12 * ref:
-                flags.append(f"energy-based {name} below the exact value (violates Eq. 9)")
-    if np.isfinite(m.nu) and not -1.0 <= m.nu <= 1.0:
-        flags.append(f"nu = {m.nu:.3g} outside [-1, 1]")
-    return flags
-
-
-def residual_status(system, solution, tol, log, ratio) -> dict:
-    """Compare the equilibrium residual with the tolerance and with its round-off floor.
-
-    A particle's resultant is a sum of contact terms k (Delta^alpha + B W) that cancel;
-    where the equilibrium forces are far smaller than those terms (k_t/k_n -> 0 below
-    isostaticity, where the fluctuations nearly cancel the mean field), double precision
-    cannot resolve the resultant better than about eps * (largest contact term) * (most
-    contacts on a particle), which relative to the mean normal force is the floor here."""
-    status = {}
-    degree = np.bincount(system.network.contacts.ravel(), minlength=system.network.n_nodes).max()
-    b_abs = np.abs(system.kinematics(system.owned))
-    for name, field in solution.fields.items():
-        alpha = LOADINGS[name]
-        fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
-        affine = np.abs(system.affine_relative_displacement(alpha, system.owned))
-        terms = affine + np.einsum("mki,mi->mk", b_abs,
-                                   np.abs(system.gather_contact_dofs(field)))
-        largest = float(np.max(terms @ system.springs, initial=0.0))
-        largest = system.comm.allreduce(largest, op=MPI.MAX)
-        sums = system.comm.allreduce(np.array([np.abs(fn).sum(), len(fn)]), op=MPI.SUM)
-        mean_fn = sums[0] / max(sums[1], 1)
-        floor = EPS * degree * largest / mean_fn if mean_fn > 0 else float("inf")
-        worst = max(solution.residual_force[name], solution.residual_moment[name])
-        if worst <= tol:
-            state = "ok"
-        elif worst <= 10 * floor:
-            state = "round-off limited"
-            log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
-                     f"{tol:g}, at the double-precision floor {floor:.2e}: the contact terms "
-                     f"that cancel in a resultant are up to {largest / mean_fn:.2e} times the "
-                     f"mean normal force")
-        else:
-            state = "above tolerance"
-            log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
-                     f"{tol:g} (round-off floor {floor:.2e}); check the solver options")
-        status[name] = {"state": state, "residual_force": solution.residual_force[name],
-                        "residual_moment": solution.residual_moment[name], "floor": floor}
-    return status
-
-
-def run_ratio(scene, network, ratio, pinned, comm, log, out_dir) -> list[dict]:
-    """All requested records for one stiffness ratio k_t/k_n."""
-    an, kn = scene["analysis"], scene["contact"]["kn"]
-    methods = an["methods"]
-    law = ContactLaw(kn=kn, kt=ratio * kn, lever_arm=scene["contact"]["lever_arm"])
-    records = []
-    t0 = time.perf_counter()
-    reference = uniform_strain_isotropic(network, law.kn, law.kt)
-    if "mean_field" in methods:
-        records.append(moduli_record(ratio, "mean_field",
-                                     Moduli(reference.K / kn, reference.G / kn),
-                                     time.perf_counter() - t0))
-    t0 = time.perf_counter()
-    system = GlobalSystem(network, law, comm)
-    setup_s = time.perf_counter() - t0
-    if "mean_field_exact" in methods:
-        t0 = time.perf_counter()
-        affine = evaluate(system, {name: None for name in LOADINGS})
-        wall = setup_s + time.perf_counter() - t0
-        for predictor, m in (("stress", affine.stress_based), ("energy", affine.energy_based)):
-            records.append(moduli_record(ratio, "mean_field_exact", Moduli(m.K / kn, m.G / kn),
-                                         wall, predictor=predictor, anisotropy=affine.anisotropy,
-                                         tensor=affine.tensor / kn))
-    exact = None
-    if "global" in methods or "subassembly" in methods:
-        t0 = time.perf_counter()
-        system.matrix  # assembly, timed here  # noqa: B018
-        assembly_s = time.perf_counter() - t0
-        solution = solve_global(system, loadings=tuple(LOADINGS), pin_node=pinned,
-                                options=scene["solver"]["options"])
-        response = evaluate(system, solution.fields)
-        wall = setup_s + time.perf_counter() - t0
-        exact = solution.fields
-        maxwell = maxwell_floppy_modes(system)
-        if solution.floppy_modes:
-            log.warn(f"kt/kn = {ratio:g}: the network is a mechanism: MUMPS found "
-                     f"{solution.floppy_modes} null pivots in the pinned global matrix (a "
-                     f"threshold-based estimate, often low); Maxwell's count gives at least "
-                     f"{maxwell} floppy modes")
-        moduli = {}
-        for predictor, m in (("stress", response.stress_based), ("energy", response.energy_based)):
-            moduli[predictor] = clip_mechanism(m, reference)
-        if moduli["stress"] == Moduli(0.0, 0.0):
-            # no stiffness at all: the forces vanish and a residual relative to them is void
-            log.warn(f"kt/kn = {ratio:g}: moduli zero within round-off (a mechanism that "
-                     f"accommodates every strain): reported as 0")
-            status = {name: {"state": "mechanism"} for name in solution.fields}
-        else:
-            status = residual_status(system, solution, an["residual_tol"], log, ratio)
-        timings = {"network_s": setup_s, "assembly_s": assembly_s, **solution.timings}
-        for predictor, m in moduli.items():
-            records.append(moduli_record(
-                ratio, "global", Moduli(m.K / kn, m.G / kn), wall, predictor=predictor,
-                residual_force=max(solution.residual_force.values()),
-                residual_moment=max(solution.residual_moment.values()),
-                floppy_modes=solution.floppy_modes, maxwell_floppy_modes=maxwell,
-                anisotropy=response.anisotropy,
-                tensor=response.tensor / kn, residual=status, timings=timings,
-                iterations=solution.iterations, solver=solution.options))
-        if scene["output"]["xdmf"]:
-            forces = {name: contact_forces(system.springs,
-                                           system.relative_displacement(LOADINGS[name], f))
-                      for name, f in solution.fields.items()}
-            write_fields(out_dir / f"global_kt{ratio:g}.xdmf", system, solution.fields,
-                                forces)
-    if "subassembly" in methods:
-        exact_moduli = None
-        if exact is not None:
-            exact_moduli = Moduli(moduli["stress"].K / kn, moduli["stress"].G / kn)
-        records += run_subassembly(scene, system, ratio, exact, log, out_dir,
-                                   Moduli(reference.K / kn, reference.G / kn), exact_moduli)
-    if exact is not None:
-        for vec in exact.values():
-            vec.destroy()
-    system.destroy()
-    return records
-
-
-def run_subassembly(scene, system, ratio, exact, log, out_dir, reference: Moduli,
-                    exact_moduli: Moduli | None) -> list[dict]:
-    """Section 3 predictions: every requested order and stiffness variant."""
-    from granfem.solvers.subassembly import load_kernels, predict
-
-    an, kn = scene["analysis"], scene["contact"]["kn"]
-    records = []
-    load_kernels()  # once per process (numba's disk cache): not any order's own time
-    for order in an["orders"]:
-        for stiffness in an["stiffness"]:
-            prediction = predict(system, order, stiffness=stiffness, singular=an["singular"],
-                                 rcond=an["pinv_rcond"], loadings=("K", "G"), exact=exact)
-            t0 = time.perf_counter()
-            response = evaluate(system, prediction.fields)
-            wall = prediction.wall_s + time.perf_counter() - t0
-            for predictor in an["predictors"]:
-                m = response.stress_based if predictor == "stress" else response.energy_based
-                m = Moduli(m.K / kn, m.G / kn)
-                flags = prediction_flags(m, reference, exact_moduli, predictor)
-                if flags:
-                    log.warn(f"kt/kn = {ratio:g}, sub-assembly m = {order} {stiffness} "
-                             f"({predictor}): {', '.join(flags)} (K/kn = {m.K:.4g}, G/kn = "
-                             f"{m.G:.4g}; uniform strain K/kn = {reference.K:.4g}, G/kn = "
-                             f"{reference.G:.4g})")
-                records.append(moduli_record(ratio, "subassembly", m, wall, order=order,
-                                             predictor=predictor, stiffness=stiffness,
-                                             flags=flags, diagnostics=prediction.diagnostics))
-            if scene["output"]["xdmf"]:
-                forces = {name: contact_forces(system.springs,
-                                               system.relative_displacement(LOADINGS[name], f))
-                          for name, f in prediction.fields.items()}
-                write_fields(out_dir / f"subassembly_m{order}_{stiffness}_kt{ratio:g}.xdmf",
-                                    system, prediction.fields, forces, prediction.point_data)
-            for vec in prediction.fields.values():
-                vec.destroy()
-    return records
-
-
-def metadata(scene, network, comm, log, key) -> dict:
-    import meshio
-    import petsc4py
-    import scipy
-
-    return {"granfem": granfem.__version__, "petsc": ".".join(map(str, PETSc.Sys.getVersion())),
-            "petsc4py": petsc4py.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
-            "meshio": meshio.__version__, "ranks": comm.Get_size(),
-            "petsc_options": PETSc.Options().getAll(), "scene_fingerprint": key,
-            "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
-                        **network.statistics()},
-            "warnings": log.warnings}
-
-
 def fingerprint(scene: dict, packing) -> str:
     """Resume key: the scene's settings (not its output, not its list of ratios) and the
     packing's content (its arrays, wherever they came from)."""
-    return scenes.fingerprint(scene, content=packing_digest(packing))
-
-
-def packing_digest(packing) -> str:
     digest = hashlib.sha256()
     for array in (packing.box, packing.x, packing.r, packing.contacts, packing.shift):
         digest.update(np.ascontiguousarray(array).tobytes())
-    return digest.hexdigest()[:16]
+    return scenes.fingerprint(scene, content=digest.hexdigest()[:16])
 
 
-def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False) -> list[dict]:
+def modelled(scene: dict) -> dict:
+    """What this scene models and what it skips, and why (for the log and results.json)."""
+    an = scene["analysis"]
+    methods = an["methods"]
+    exact = "global" in methods or an["compare_exact"]
+    sub = "subassembly" in methods
+    return {
+        "methods": list(methods),
+        "loadings": list(loadings_for(an["quantities"])),
+        "global_solve": ("run: requested" if "global" in methods else
+                         "run for compare_exact (no global rows)" if exact else
+                         "skipped: neither requested nor compare_exact"),
+        "subassembly_diagnostics": ("condition numbers and worst mode" if sub and
+                                    an["diagnostics"] else "skipped: diagnostics = false"
+                                    if sub else "no sub-assembly"),
+        "deviation_statistics": ("computed" if sub and exact else "skipped: needs the exact "
+                                 "field (compare_exact)" if sub else "no sub-assembly"),
+        "xdmf": "written" if scene["output"]["xdmf"] else "skipped: output.xdmf = false",
+    }
+
+
+def metadata(scene, network, comm, log, key, phases) -> dict:
+    versions = {"granfem": granfem.__version__, "numpy": np.__version__,
+                "python": sys.version.split()[0]}
+    for name in ("scipy", "meshio", "h5py", "numba"):
+        try:
+            versions[name] = dist.version(name)
+        except dist.PackageNotFoundError:
+            versions[name] = None
+    from granfem.solvers.global_solve import petsc_metadata  # the PETSc boundary
+
+    return {**versions, **petsc_metadata(), "ranks": comm.Get_size(),
+            "scene_fingerprint": key, "modelled": modelled(scene),
+            "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
+                        **network.statistics()},
+            "timing": phases.report(), "warnings": log.warnings}
+
+
+def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
+        phases: Phases | None = None) -> list[dict]:
     """Run a resolved scene; returns the records (also written to the output directory)."""
+    phases = phases or Phases()
     log = Log(comm)
     out_dir = Path(scene["output"]["dir"])
-    packing = load_packing(scene, comm)
-    network = agreed(comm, model_network, packing, scene["packing"]["filter"])
-    for message in packing_warnings(packing):
-        log.warn(message)
-    stats = network.statistics()
-    log(f"granfem {granfem.__version__} on {comm.Get_size()} rank(s): {network.packing.source}")
-    log(f"  {stats['particles']} particles ({stats['particles_in_file'] - stats['particles']} "
-        f"rattlers or filtered out), {stats['contacts']} contacts, Gamma = "
-        f"{stats['coordination']:.4f}, eta = {stats['packing_fraction']:.4f}")
-    removed = stats["filtering"]["removed_contacts"]
-    if scene["packing"]["filter"]:
-        log("  filtering removed contacts: " + ", ".join(f"{k} {v}" for k, v in removed.items()))
-    pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")
-    key = fingerprint(scene, packing)
+    with phases("read"):
+        packing = load_packing(scene, comm)
+    with phases("filter"):
+        result = filter_contacts(packing.n_particles, packing.contacts,
+                                 enabled=scene["packing"]["filter"])
+    with phases("network"):
+        network = agreed(comm, model_network, packing, result)
+        pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")
+        key = fingerprint(scene, packing)
+        for message in packing_warnings(packing):
+            log.warn(message)
+        introduce(log, network, scene)
     ratios = scene["contact"]["kt_over_kn"]
-    records = agreed(comm, folder.prepare, out_dir, key, ratios, fresh, root=0)
-    agreed(comm, atomic_write, out_dir / "scene.resolved.toml", scenes.to_toml(scene), root=0)
+    with phases("output"):
+        records = agreed(comm, folder.prepare, out_dir, key, ratios, fresh, root=0)
+        agreed(comm, atomic_write, out_dir / "scene.resolved.toml", scenes.to_toml(scene),
+               root=0)
     done = {folder.ratio_label(r["kt_over_kn"]) for r in records}
     for ratio in ratios:
         if folder.ratio_label(ratio) in done:
             log(f"kt/kn = {ratio:g}: already in {out_dir / 'results.json'}, skipped (resume)")
             continue
         log(f"kt/kn = {ratio:g}")
-        new = run_ratio(scene, network, ratio, pinned, comm, log, out_dir)
-        # a row's time is its slowest rank's; every rank returns rank 0's records
-        slowest = np.array([r["wall_s"] for r in new], dtype=float)
-        comm.Allreduce(MPI.IN_PLACE, slowest, op=MPI.MAX)
-        for rec, wall in zip(new, slowest):
-            rec["wall_s"] = float(wall)
-        new = comm.bcast(new, root=0)
-        for rec in new:
-            label = rec["method"]
-            if rec["method"] == "subassembly":
-                label += f" m={rec['order']} {rec['stiffness']}"
-            pred = f" ({rec['predictor']})" if rec["predictor"] else ""
-            flags = f"  FLAGGED: {', '.join(rec['flags'])}" if rec.get("flags") else ""
-            log(f"  {label:<27}{pred:<9} K/kn = {rec['K']:.6g}  G/kn = {rec['G']:.6g}"
-                f"  [{rec['wall_s']:.2f} s]{flags}")
-        records += new
-        records.sort(key=lambda r: tuple(str(x) for x in record_key(r)))
-        meta = metadata(scene, network, comm, log, key)
-        agreed(comm, write_results, out_dir, records, meta, root=0)
+        study = RatioStudy(scene, network, ratio, pinned, comm, log, out_dir, phases)
+        try:
+            new = study.records()
+        finally:
+            study.destroy()
+        with phases("output"):
+            new = agree_on_records(comm, new)
+            for rec in new:
+                log(summary(rec))
+            records += new
+            records.sort(key=lambda r: tuple(str(x) for x in record_key(r)))
+            meta = metadata(scene, network, comm, log, key, phases)
+            agreed(comm, write_results, out_dir, records, meta, root=0)
     log(f"results in {out_dir}")
     return records
+
+
+def introduce(log, network, scene):
+    stats = network.statistics()
+    log(f"granfem {granfem.__version__} on {log.comm.Get_size()} rank(s): "
+        f"{network.packing.source}")
+    log(f"  {stats['particles']} particles ({stats['particles_in_file'] - stats['particles']} "
+        f"rattlers or filtered out), {stats['contacts']} contacts, Gamma = "
+        f"{stats['coordination']:.4f}, eta = {stats['packing_fraction']:.4f}")
+    if scene["packing"]["filter"]:
+        removed = stats["filtering"]["removed_contacts"]
+        log("  filtering removed contacts: " + ", ".join(f"{k} {v}" for k, v in removed.items()))
+    for what, value in modelled(scene).items():
+        log(f"  {what}: {value}")
+
+
+def agree_on_records(comm, records: list[dict]) -> list[dict]:
+    """Every rank returns rank 0's records, with each row's time its slowest rank's."""
+    slowest = np.array([r["wall_s"] for r in records], dtype=float)
+    comm.Allreduce(MPI.IN_PLACE, slowest, op=MPI.MAX)
+    for rec, wall in zip(records, slowest):
+        rec["wall_s"] = float(wall)
+    return comm.bcast(records, root=0)
+
+
+def summary(rec: dict) -> str:
+    """One log line per record."""
+    label = rec["method"]
+    if rec["method"] == "subassembly":
+        label += f" m={rec['order']} {rec['stiffness']}"
+    pred = f" ({rec['predictor']})" if rec["predictor"] else ""
+    values = "  ".join(f"{name}/kn = {rec[name]:.6g}" for name in ("K", "G")
+                       if rec.get(name) is not None)
+    errors = "".join(f"  err {name} {rec[f'error_{name}']:+.2%}" for name in ("K", "G")
+                     if rec.get(f"error_{name}") is not None)
+    flags = f"  FLAGGED: {', '.join(rec['flags'])}" if rec.get("flags") else ""
+    return f"  {label:<27}{pred:<9} {values}{errors}  [{rec['wall_s']:.2f} s]{flags}"

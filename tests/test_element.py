@@ -3,9 +3,15 @@
 import numpy as np
 import pytest
 
-from granfem.model.element import (affine_relative_displacement, average_element_matrix,
-                                   contact_frames, element_matrices, kinematic_matrix,
-                                   lever_arms, spring_stiffness)
+from granfem.model.element import (
+    affine_relative_displacement,
+    average_element_matrix,
+    contact_frames,
+    element_matrices,
+    kinematic_matrix,
+    lever_arms,
+    spring_stiffness,
+)
 
 EPS = 100 * np.finfo(float).eps
 

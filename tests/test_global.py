@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
+from granfem.model.loadings import LOADINGS
 from granfem.model.network import build_network
-from granfem.moduli import LOADINGS, evaluate, uniform_strain_isotropic
+from granfem.moduli import evaluate, uniform_strain_isotropic
 from granfem.packing.io import Packing
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
 from granfem.packing.tiling import tile
@@ -140,8 +141,8 @@ def test_pinned_particle_does_not_matter(network_case):
 
 def test_fluctuations_have_zero_mean_and_solve_equilibrium(network_case):
     _, _, solution, network = respond(network_case, 0.5)
-    for vec in solution.fields.values():
-        local = vec.getArray().reshape(-1, 3)
+    for field in solution.fields.values():
+        local = field.reshape(-1, 3)
         total = MPI.COMM_WORLD.allreduce(local[:, :2].sum(axis=0))
         assert np.abs(total).max() < 1e-12 * network.n_nodes
     assert max(solution.residual_force.values()) < 1e-12
@@ -193,7 +194,6 @@ def test_mumps_workspace_is_enlarged_when_it_runs_out(monkeypatch):
     monkeypatch.setattr(global_solve, "MUMPS_WORKSPACE_PERCENT", 1)
     solver = global_solve.GlobalSolver(system)
     assert solver.workspace_percent > 1 and solver.infog(1) == 0
-    x, _ = solver.solve(LOADINGS["K"])
-    x.destroy()
+    solver.solve(LOADINGS["K"])
     solver.destroy()
     system.destroy()

@@ -37,6 +37,7 @@ kt_over_kn = [0.5, 1.0]
 methods = ["global", "mean_field", "mean_field_exact"]
 [output]
 dir = "out"
+xdmf = true
 """
 
 

@@ -2,18 +2,17 @@
 
 Runs under plain pytest and under ``mpiexec -n 2 python -m pytest``."""
 
-import dataclasses
 import types
 
 import numpy as np
 import pytest
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from granfem.model.element import contact_frames
+from granfem.model.loadings import LOADINGS
 from granfem.model.neighbourhood import adjacency, hop_sets
 from granfem.model.network import Network, build_network
-from granfem.moduli import LOADINGS, evaluate
+from granfem.moduli import evaluate
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
 from granfem.solvers.global_solve import solve_global
 from granfem.solvers.subassembly import predict
@@ -27,9 +26,9 @@ def moduli_of(system, prediction):
     return response.stress_based, response.energy_based
 
 
-def gathered(vec, comm):
+def gathered(field, comm):
     """The whole of a distributed Vec on every rank."""
-    return np.concatenate(comm.allgather(vec.getArray(readonly=True).copy()))
+    return np.concatenate(comm.allgather(np.asarray(field)))
 
 
 # -- neighbourhoods (Fig. 2) -------------------------------------------------------------
@@ -198,7 +197,7 @@ def test_one_rank_and_all_ranks_agree(stiffness, singular):
     results = []
     for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
         system = GlobalSystem(network, law, comm)
-        prediction = predict(system, 3, stiffness=stiffness, singular=singular)
+        prediction = predict(system, 3, stiffness=stiffness, singular=singular, diagnostics=True)
         fields = {k: gathered(v, comm) for k, v in prediction.fields.items()}
         results.append((moduli_of(system, prediction), fields, prediction.diagnostics))
         system.destroy()
@@ -243,7 +242,7 @@ def test_diagnostics_are_json_and_point_data_sized():
     network = build_network(perturbed_lattice(8, 8, seed=1, keep_fraction=0.75))
     system = GlobalSystem(network, ContactLaw(1.0, 0.1))
     exact = solve_global(system, loadings=("K", "G")).fields
-    prediction = predict(system, 2, exact=exact)
+    prediction = predict(system, 2, exact=exact, diagnostics=True)
     json.dumps(prediction.diagnostics)
     n_owned = system.layout.node_end - system.layout.node_start
     for name, value in prediction.point_data.items():
@@ -257,13 +256,6 @@ def test_diagnostics_are_json_and_point_data_sized():
     with pytest.raises(ValueError):
         predict(system, 1, stiffness="mean")
     system.destroy()
-
-
-def test_load_kernels_is_cheap_the_second_time():
-    from granfem.solvers.subassembly import load_kernels
-
-    load_kernels()
-    assert load_kernels() < 0.1
 
 
 def test_ring_elimination_equals_dense_cholesky():

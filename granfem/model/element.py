@@ -68,6 +68,11 @@ def spring_stiffness(kn: float, kt: float, rotations: bool) -> np.ndarray:
     return np.array([kn, kt]) if rotations else np.array([kn])
 
 
+def contact_forces(springs: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """(f_n, f_t) in contact coordinates from the relative displacement Delta (Eq. 4)."""
+    return delta * springs
+
+
 def element_matrices(b: np.ndarray, springs: np.ndarray) -> np.ndarray:
     """Element matrices K = B^T S B (Eq. 14), shape (M, d, d), exactly symmetric."""
     k = np.zeros((b.shape[0], b.shape[2], b.shape[2]))

@@ -55,6 +55,15 @@ class Network:
         """R-bar of Eq. 22: the mean radius of the non-rattlers."""
         return float(self.radius.mean())
 
+    def maxwell_floppy_modes(self, dofs_per_node: int) -> int:
+        """Maxwell's lower bound on the floppy modes of the network with one particle's
+        translations pinned: degrees of freedom less the two pinned translations less the
+        constraints (one per contact with k_t = 0, two with k_t > 0). Exact when the
+        network carries no state of self-stress (checked against the dense null space in
+        tests/test_extremes.py)."""
+        per_contact = 1 if dofs_per_node == 2 else 2
+        return max(0, dofs_per_node * self.n_nodes - 2 - per_contact * self.n_contacts)
+
     def arms(self, lever_arm: str) -> np.ndarray:
         """Lever arms (a^p, a^q) of every contact, see granfem.model.element."""
         p, q = self.contacts.T
@@ -82,7 +91,13 @@ def morton_order(position: np.ndarray, box: np.ndarray, bits: int = 16) -> np.nd
 
 def build_network(packing: Packing, filtering: bool = True) -> Network:
     """The network of Section 4: rattlers removed, then (if ``filtering``) unstable contacts."""
-    result = filter_contacts(packing.n_particles, packing.contacts, enabled=filtering)
+    return network_of(packing, filter_contacts(packing.n_particles, packing.contacts,
+                                               enabled=filtering))
+
+
+def network_of(packing: Packing, result: FilterResult) -> Network:
+    """The network of the particles and contacts that ``result`` keeps, nodes in Morton
+    order."""
     active = np.flatnonzero(result.active)
     wrapped = np.mod(packing.x[active], packing.box)
     particle = active[morton_order(wrapped, packing.box)]

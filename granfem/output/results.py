@@ -1,8 +1,8 @@
 """results.csv and results.json, written atomically (temporary file + rename).
 
 One record per (kt_over_kn, method, order, predictor, stiffness). The CSV holds the
-columns below; the JSON holds the same records with every extra field (stiffness tensor,
-residuals, diagnostics) and the run's metadata.
+columns below (empty where a quantity was not computed); the JSON holds the same records
+with every extra field (stiffness tensor, residuals, diagnostics) and the run's metadata.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = ("kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
-           "wall_s", "residual_force", "residual_moment", "floppy_modes", "maxwell_floppy_modes",
-           "anisotropy")
+           "error_K", "error_G", "wall_s", "residual_force", "residual_moment", "floppy_modes",
+           "maxwell_floppy_modes", "anisotropy", "flags")
 KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
 
 
@@ -64,7 +64,9 @@ def to_csv(records: list[dict]) -> str:
     writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for rec in records:
-        writer.writerow({k: ("" if rec.get(k) is None else rec[k]) for k in COLUMNS})
+        row = {k: ("" if rec.get(k) is None else rec[k]) for k in COLUMNS}
+        row["flags"] = "; ".join(rec.get("flags") or [])
+        writer.writerow(row)
     return buf.getvalue()
 
 
@@ -74,12 +76,3 @@ def write_results(out_dir, records: list[dict], metadata: dict) -> None:
     atomic_write(out_dir / "results.json",
                  json.dumps(_plain({"metadata": metadata, "records": records}), indent=1))
     atomic_write(out_dir / "results.csv", to_csv(records))
-
-
-def read_results(out_dir) -> dict | None:
-    """The previous run's results.json, or None if there is none (or it is unreadable)."""
-    path = Path(out_dir) / "results.json"
-    try:
-        return json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None

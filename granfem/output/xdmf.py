@@ -11,8 +11,9 @@ cannot read back a mixed vertex + line topology, so each file has one cell type)
   at X^p + l (flagged ``image = 1``, repeating the head's point data), so that such a
   contact is drawn to the neighbour's image, not across the box.
 
-Under MPI the data are gathered on rank 0 (the explicit owner of the file), which writes
-the HDF5 file and the XML sidecar into a temporary folder and renames them into place.
+Under MPI the data are gathered on rank 0 (the explicit owner of the file, with mpi4py:
+a field is an array of each rank's owned DOFs), which writes the HDF5 file and the XML
+sidecar into a temporary folder and renames them into place.
 """
 
 from __future__ import annotations
@@ -23,19 +24,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from petsc4py import PETSc
 
 from granfem.errors import agreed
-
-
-def gather_vec(vec: PETSc.Vec) -> np.ndarray | None:
-    """The whole Vec on rank 0 (None elsewhere)."""
-    scatter, full = PETSc.Scatter.toZero(vec)
-    scatter.scatter(vec, full, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
-    values = full.getArray().copy() if vec.getComm().getRank() == 0 else None
-    scatter.destroy()
-    full.destroy()
-    return values
 
 
 def gather_rows(comm, local: np.ndarray, index: np.ndarray, total: int) -> np.ndarray | None:
@@ -53,24 +43,22 @@ def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
                  node_arrays: dict | None = None) -> list[Path]:
     """Write ``<path stem>_particles.xdmf`` and ``<path stem>_contacts.xdmf`` (+ .h5).
 
-    fields: loading -> fluctuation Vec; contact_forces: loading -> (n_owned_contacts, k)
+    fields: loading -> fluctuation (owned-DOF array); contact_forces: loading -> (n_owned_contacts, k)
     contact-frame forces (f_n, f_t) of ``system.owned``; node_arrays: name -> array over
     this rank's owned nodes (layout.node_start:node_end)."""
-    import meshio  # IO edge only
 
     comm, lay, nw = system.comm, system.layout, system.network
     path = Path(path)
     paths = [path.with_name(f"{path.stem}_{part}.xdmf") for part in ("particles", "contacts")]
     point_data = {}
-    for name, vec in fields.items():
-        full = gather_vec(vec)
+    owned_nodes = np.arange(lay.node_start, lay.node_end)
+    for name, field in fields.items():
+        full = gather_rows(comm, np.asarray(field).reshape(-1, lay.d), owned_nodes, nw.n_nodes)
         if full is not None:
-            full = full.reshape(-1, lay.d)
             u = np.zeros((nw.n_nodes, 3))
             u[:, :2] = full[:, :2]
             point_data[f"u_{name}"] = u
             point_data[f"omega_{name}"] = full[:, 2] if lay.d == 3 else np.zeros(nw.n_nodes)
-    owned_nodes = np.arange(lay.node_start, lay.node_end)
     for name, values in (node_arrays or {}).items():
         full = gather_rows(comm, values, owned_nodes, nw.n_nodes)
         if full is not None:

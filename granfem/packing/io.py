@@ -64,7 +64,7 @@ class Packing:
         p, q = self.contacts.T
         return self.x[q] + self.shift * self.box - self.x[p]
 
-    def validate(self) -> "Packing":
+    def validate(self) -> Packing:
         """Check shapes, values and the contact list; raise InputError naming the field."""
         src = self.source
         box = _float_array(src, "box", self.box, (2,))

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from granfem.errors import InputError
-from granfem.packing.dem import neighbour_pairs
 from granfem.packing.io import Packing, read_packing
 
 DEFAULT_TOL = 1e-6
@@ -34,6 +33,8 @@ def detect_contacts(x, r, box, tol=DEFAULT_TOL):
     ``gap <= tol * (r_p + r_q) / 2``. The box must exceed 2 (max diameter + tolerance) on
     each axis so that a pair touches through one image only.
     """
+    from granfem.packing.dem import neighbour_pairs  # numba: loaded only for these formats
+
     x = np.asarray(x, dtype=np.float64)
     r = np.asarray(r, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)

@@ -10,16 +10,14 @@ particle is pinned does not change the moduli (tested).
 
 The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + MUMPS
 Cholesky (LDL^T, symmetric) with the AMF ordering and null-pivot detection (ICNTL(24) =
-1), one factorisation for all loadings, one BLAS thread per core share of each rank.
-Measured on 50,000 disks, 2 ranks (scripts/bench_global.py): 1.4 s against 2.0 s for LU
-with the default ordering; near a mechanism (k_t/k_n = 1e-8, Gamma = 3.53) its residual
-is the smaller of the two. An earlier failure of Cholesky there was MUMPS running out of
-workspace (INFOG(1) = -9), now met by refactorising with more (below). Anything
-can be overridden on the command line or in the scene, e.g.
-``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP that does not
-converge raises SolverError. With MUMPS, the null pivots found (INFOG(28)) flag a
-mechanism; their number is a threshold-based estimate of its floppy modes (often low: the
-study also reports Maxwell's count).
+1), one factorisation for all loadings, one BLAS thread per core share of each rank (the
+choice is measured in scripts/bench_global.py and scripts/bench_trade.py). Near a
+mechanism (k_t/k_n -> 0) MUMPS can run out of workspace (INFOG(1) = -8, -9); the
+factorisation is then repeated with more. Anything can be overridden on the command line
+or in the scene, e.g. ``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP
+that does not converge raises SolverError. With MUMPS, the null pivots found (INFOG(28))
+flag a mechanism; their number is a threshold-based estimate of its floppy modes (often
+low: the runner also reports Maxwell's count).
 """
 
 from __future__ import annotations
@@ -32,8 +30,9 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from granfem.errors import SolverError, collective
+from granfem.model.element import contact_forces
 from granfem.model.equilibrium import residual_parts, section4_residual
-from granfem.moduli import LOADINGS, contact_forces
+from granfem.model.loadings import LOADINGS
 from granfem.solvers.system import GlobalSystem
 from granfem.solvers.threads import blas_threads, threads_per_rank
 
@@ -48,7 +47,7 @@ MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation r
 class Solution:
     """Fluctuation fields of the global solve and their quality, per loading."""
 
-    fields: dict                       # loading -> PETSc Vec (zero-mean fluctuations)
+    fields: dict                       # loading -> owned-DOF array (zero-mean fluctuations)
     residual_force: dict               # loading -> max |resultant force| / mean |f_n|
     residual_moment: dict              # loading -> max |moment| / (mean |f_n| R-bar)
     floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS factorisation)
@@ -100,6 +99,14 @@ def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
     if pc.getType() in ("lu", "cholesky"):
         resolved["pc_factor_mat_solver_type"] = pc.getFactorSolverType()
     return {**resolved, **{k: str(v) for k, v in options.items()}}
+
+
+def petsc_metadata() -> dict:
+    """Versions of PETSc and petsc4py and the options database, for a run's metadata."""
+    import petsc4py
+
+    return {"petsc": ".".join(map(str, PETSc.Sys.getVersion())),
+            "petsc4py": petsc4py.__version__, "petsc_options": PETSc.Options().getAll()}
 
 
 def petsc_message(exc: PETSc.Error) -> str:
@@ -180,8 +187,9 @@ class GlobalSolver:
         """MUMPS's global information INFOG(i) of the factorisation."""
         return self.ksp.getPC().getFactorMatrix().getMumpsInfog(i)
 
-    def solve(self, alpha) -> tuple[PETSc.Vec, int]:
-        """Zero-mean fluctuation field for the displacement gradient ``alpha``."""
+    def solve(self, alpha) -> tuple[np.ndarray, int]:
+        """Zero-mean fluctuation field (owned DOFs) for the displacement gradient ``alpha``,
+        and the KSP's iteration count."""
         b = self.system.affine_load(alpha)
         b.setValues(self._pinned_mine, np.zeros(len(self._pinned_mine)))
         b.assemble()
@@ -199,8 +207,10 @@ class GlobalSolver:
             raise collective(SolverError(
                 f"global KSP ({self.options}) did not converge: reason {reason} after "
                 f"{self.ksp.getIterationNumber()} iterations{detail}"))
-        remove_mean_translation(x, self.system.layout)
-        return x, self.ksp.getIterationNumber()
+        field = x.getArray().copy()
+        x.destroy()
+        remove_mean_translation(field, self.system.layout)
+        return field, self.ksp.getIterationNumber()
 
     def destroy(self):
         if self.ksp is not None:
@@ -209,28 +219,19 @@ class GlobalSolver:
         self._scope.remove()
 
 
-def remove_mean_translation(x: PETSc.Vec, layout) -> None:
+def remove_mean_translation(field: np.ndarray, layout) -> None:
     """Shift the translation fluctuations to zero mean over all particles (Eq. 10)."""
-    local = x.getArray().reshape(-1, layout.d)
+    local = field.reshape(-1, layout.d)
     mean = layout.comm.allreduce(local[:, :2].sum(axis=0), op=MPI.SUM) / layout.n_nodes
     local[:, :2] -= mean
 
 
-def equilibrium_residual(system: GlobalSystem, alpha, field: PETSc.Vec) -> tuple[float, float]:
-    """Section 4's measure (granfem.model.equilibrium) of the field under ``alpha``.
-
-    The generalised force on the nodes is b - K u (b the affine load, K unpinned)."""
-    b = system.affine_load(alpha)
-    r = b.duplicate()
-    system.matrix.mult(field, r)
-    r.aypx(-1.0, b)  # r = b - K u
-    res = r.getArray(readonly=True).reshape(-1, system.layout.d)
+def equilibrium_residual(system: GlobalSystem, alpha, field: np.ndarray) -> tuple[float, float]:
+    """Section 4's measure (granfem.model.equilibrium) of the field under ``alpha``."""
+    res = system.generalised_force(alpha, field).reshape(-1, system.layout.d)
     moment = res[:, 2] if system.layout.d == 3 else np.zeros(0)
     fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
-    fmax, mmax, total, loaded = residual_parts(np.ascontiguousarray(res[:, :2]),
-                                               np.ascontiguousarray(moment), fn)
-    b.destroy()
-    r.destroy()
+    fmax, mmax, total, loaded = residual_parts(res[:, :2], moment, fn)
     comm = system.comm
     fmax, mmax = comm.allreduce(fmax, op=MPI.MAX), comm.allreduce(mmax, op=MPI.MAX)
     total, loaded = comm.allreduce(np.array([total, loaded], dtype=float), op=MPI.SUM)
@@ -240,19 +241,25 @@ def equilibrium_residual(system: GlobalSystem, alpha, field: PETSc.Vec) -> tuple
 
 def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int = 0,
                  options: dict | None = None) -> Solution:
-    """Factorise once, solve every loading, measure the equilibrium residual of each."""
+    """Factorise once, solve every loading, measure the equilibrium residual of each.
+
+    ``timings``: ``factorisation_s`` (pinned copy, options, symbolic and numeric
+    factorisation, or the preconditioner's set-up), ``solves_s`` and ``residual_s``."""
     solver = GlobalSolver(system, pin_node=pin_node, options=options)
     try:
         fields, res_f, res_m, its = {}, {}, {}, {}
         t0 = time.perf_counter()
         for name in loadings:
             fields[name], its[name] = solver.solve(LOADINGS[name])
-        solve_s = time.perf_counter() - t0
+        solves_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
         for name in loadings:
             res_f[name], res_m[name] = equilibrium_residual(system, LOADINGS[name], fields[name])
+        residual_s = time.perf_counter() - t0
         return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
                         floppy_modes=solver.floppy_modes, iterations=its,
-                        timings={"setup_s": solver.setup_s, "solve_s": solve_s},
+                        timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
+                                 "residual_s": residual_s},
                         options=solver.options)
     finally:
         solver.destroy()  # also takes the scene's options out of the database

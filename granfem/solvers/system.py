@@ -10,6 +10,10 @@ as the load b = -sum_c T^cT K^c U^{alpha,c} of Eqs. 16-17 (the sign makes K u = 
 equilibrium condition: the generalised force on the nodes is b - K u). The matrix K here
 is the full, singular one (its null space holds the two rigid translations); the global
 solver pins a particle on a copy, and the sub-assembly method extracts submatrices of it.
+
+This module and the two solvers are granfem's PETSc boundary: outside them a fluctuation
+field is a numpy array of the DOFs this rank owns (``layout.dof_start:dof_end``), and the
+scatters that fetch the other ranks' DOFs stay inside :class:`GlobalSystem`.
 """
 
 from __future__ import annotations
@@ -21,8 +25,12 @@ import scipy.sparse as sp
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from granfem.model.element import (affine_relative_displacement, element_matrices,
-                                   kinematic_matrix, spring_stiffness)
+from granfem.model.element import (
+    affine_relative_displacement,
+    element_matrices,
+    kinematic_matrix,
+    spring_stiffness,
+)
 from granfem.model.network import Network
 
 
@@ -70,6 +78,15 @@ class Layout:
         vec = PETSc.Vec().createMPI((self.n_local_dofs, self.n_dofs), comm=self.comm)
         vec.set(0.0)
         return vec
+
+    def wrap(self, field: np.ndarray) -> PETSc.Vec:
+        """A distributed Vec sharing the memory of an owned-DOF array (destroy it after)."""
+        field = np.ascontiguousarray(field, dtype=PETSc.ScalarType)
+        if field.shape != (self.n_local_dofs,):
+            raise ValueError(f"a field of this rank's {self.n_local_dofs} DOFs, got shape "
+                             f"{field.shape}")
+        return PETSc.Vec().createWithArray(field, size=(self.n_local_dofs, self.n_dofs),
+                                           comm=self.comm)
 
     def sum_rows(self, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Owned part of a vector given as (global row, value) pairs, duplicates summed."""
@@ -146,28 +163,46 @@ class GlobalSystem:
 
     def affine_load(self, alpha) -> PETSc.Vec:
         """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
+        vec = self.layout.create_vec()
+        vec.setArray(self.affine_load_array(alpha))
+        return vec
+
+    def affine_load_array(self, alpha) -> np.ndarray:
+        """The owned rows of the affine load b (see :meth:`affine_load`)."""
         c = self.touching
         force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
                            self.affine_relative_displacement(alpha, c))
-        vec = self.layout.create_vec()
-        vec.setArray(self.layout.sum_rows(self.contact_dofs(c).ravel(), force.ravel()))
-        return vec
+        return self.layout.sum_rows(self.contact_dofs(c).ravel(), force.ravel())
+
+    def generalised_force(self, alpha, field: np.ndarray) -> np.ndarray:
+        """b - K u on the owned DOFs: each particle's resultant force (and moment) under the
+        displacement gradient ``alpha`` with the fluctuations ``field`` (zero: equilibrium)."""
+        u = self.layout.wrap(field)
+        r = self.layout.create_vec()
+        self.matrix.mult(u, r)
+        out = self.affine_load_array(alpha) - r.getArray(readonly=True)
+        u.destroy()
+        r.destroy()
+        return out
 
     # -- contact quantities from a fluctuation field ------------------------------------
-    def gather_contact_dofs(self, field: PETSc.Vec) -> np.ndarray:
+    def gather_contact_dofs(self, field: np.ndarray) -> np.ndarray:
         """Fluctuation DOFs W (Eq. 12) of every owned contact, shape (len(owned), 2d)."""
+        vec = self.layout.wrap(field)
         if self._ghosts is None:
             dofs = self.contact_dofs(self.owned)
             needed, inverse = np.unique(dofs, return_inverse=True)
             index = PETSc.IS().createGeneral(needed.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
             local = PETSc.Vec().createSeq(len(needed), comm=PETSc.COMM_SELF)
-            self._ghosts = (PETSc.Scatter().create(field, index, local, None), local,
+            self._ghosts = (PETSc.Scatter().create(vec, index, local, None), local,
                             inverse.reshape(dofs.shape))
+            index.destroy()
         scatter, local, inverse = self._ghosts
-        scatter.scatter(field, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        scatter.scatter(vec, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        vec.destroy()
         return local.getArray(readonly=True)[inverse]
 
-    def relative_displacement(self, alpha, field: PETSc.Vec | None) -> np.ndarray:
+    def relative_displacement(self, alpha, field: np.ndarray | None) -> np.ndarray:
         """Delta = Delta^alpha + B W in contact coordinates for the owned contacts.
 
         ``field`` None is the mean field (all fluctuations zero, Eq. 11)."""
@@ -180,6 +215,8 @@ class GlobalSystem:
     def destroy(self):
         if self._matrix is not None:
             self._matrix.destroy()
+            self._matrix = None
         if self._ghosts is not None:
             for obj in self._ghosts[:2]:
                 obj.destroy()
+            self._ghosts = None
