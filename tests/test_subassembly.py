@@ -271,3 +271,16 @@ def test_ring_elimination_equals_dense_cholesky():
                 b = gathered(rings.fields[name], system.comm)
                 np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max())
         system.destroy()
+
+
+def test_lapack_cholesky_binding_against_numpy():
+    from granfem.solvers.patches import cholesky_in_place
+
+    rng = np.random.default_rng(3)
+    m = rng.standard_normal((7, 7))
+    a = m @ m.T + 7 * np.eye(7)
+    u = a.copy()
+    assert cholesky_in_place(u) == 0
+    np.testing.assert_allclose(np.triu(u), np.linalg.cholesky(a).T, rtol=1e-12, atol=1e-12)
+    singular = np.ones((3, 3))
+    assert cholesky_in_place(singular) > 0  # not positive definite: LAPACK's info

@@ -5,7 +5,8 @@ starts one thread per core. Two ranks on two cores then run four BLAS threads an
 dense kernels of MUMPS's factorisation slow down instead of speeding up (measured in
 scripts/bench_global.py). ``blas_threads`` holds OpenBLAS to a given count for a block of
 work and restores it afterwards; ``threads_per_rank`` is the share of the cores one rank
-of a communicator should use.
+of a communicator should use: the cores it may run on (its CPU affinity) shared among the
+ranks of the same node that may run on the same cores.
 """
 
 from __future__ import annotations
@@ -36,8 +37,20 @@ def _openblas():
 
 
 def threads_per_rank(comm) -> int:
-    """Cores per rank when the ranks of ``comm`` share this machine's cores."""
-    return max(1, (os.cpu_count() or 1) // comm.Get_size())
+    """This rank's share of its cores: its CPU affinity divided among the ranks on the same
+    node (an MPI shared-memory split) whose affinity is the same set (collective)."""
+    from mpi4py import MPI
+
+    try:
+        mine = frozenset(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        mine = frozenset(range(os.cpu_count() or 1))
+    node = comm.Split_type(MPI.COMM_TYPE_SHARED)
+    try:
+        sharing = sum(1 for other in node.allgather(mine) if other == mine)
+    finally:
+        node.Free()
+    return max(1, len(mine) // max(sharing, 1))
 
 
 @contextlib.contextmanager
