@@ -45,7 +45,8 @@ def parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=EPILOG.format(scene=scene.describe()))
     p.add_argument("scene", nargs="?", default=str(DEFAULT_SCENE),
-                   help=f"scene file (default: {DEFAULT_SCENE.relative_to(DEFAULT_SCENE.parents[1])})")
+                   help=f"scene file (default: "
+                        f"{DEFAULT_SCENE.relative_to(DEFAULT_SCENE.parents[1])})")
     p.add_argument("--fresh", action="store_true",
                    help="ignore results of a previous run in the output directory")
     return p

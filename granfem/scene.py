@@ -23,7 +23,7 @@ METHODS = ("global", "mean_field", "mean_field_exact", "subassembly")
 
 @dataclass(frozen=True)
 class Key:
-    kind: str              # "float", "int", "bool", "str", "path", "list[float]", ... "options", "table"
+    kind: str  # "float", "int", "bool", "str", "path", "list[float]", ..., "options", "table"
     default: object
     doc: str
     choices: tuple = ()
@@ -187,7 +187,8 @@ def _check_values(src, scene):
         raise InputError(src, "contact.kn", f"> 0 and within [1e-150, 1e150], got {kn}")
     ratios = scene["contact"]["kt_over_kn"]
     if not ratios or min(ratios) < 0:
-        raise InputError(src, "contact.kt_over_kn", f"a non-empty list of ratios >= 0, got {ratios}")
+        raise InputError(src, "contact.kt_over_kn",
+                         f"a non-empty list of ratios >= 0, got {ratios}")
     if max(ratios) * kn > STIFFNESS_LIMIT:
         raise InputError(src, "contact.kt_over_kn", f"kt = kt_over_kn * kn at most "
                          f"{STIFFNESS_LIMIT:g}, got {max(ratios) * kn:g}")

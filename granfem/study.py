@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import sys
-from importlib import metadata as dist
 from pathlib import Path
 
 import numpy as np
@@ -136,11 +135,9 @@ def modelled(scene: dict) -> dict:
 def metadata(scene, network, comm, log, key, phases) -> dict:
     versions = {"granfem": granfem.__version__, "numpy": np.__version__,
                 "python": sys.version.split()[0]}
-    for name in ("scipy", "meshio", "h5py", "numba"):
-        try:
-            versions[name] = dist.version(name)
-        except dist.PackageNotFoundError:
-            versions[name] = None
+    for name in ("scipy", "meshio", "h5py", "numba"):  # those this run loaded
+        module = sys.modules.get(name)
+        versions[name] = getattr(module, "__version__", None) if module else "not loaded"
     from granfem.solvers.global_solve import petsc_metadata  # the PETSc boundary
 
     return {**versions, **petsc_metadata(), "ranks": comm.Get_size(),

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The whole test suite, on one rank and then on two (mpiexec -n 2). Installs what is
-# missing first (scripts/install.sh). Extra arguments go to pytest (e.g. -m paper).
+# The lint (ruff) and the whole test suite, on one rank and then on two (mpiexec -n 2).
+# Installs what is missing first (scripts/install.sh). Extra arguments go to pytest
+# (e.g. -m paper).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/install.sh"
@@ -8,6 +9,9 @@ cd "$here"
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1
 export OMPI_MCA_btl_vader_single_copy_mechanism=none  # no CMA in containers
 py="$here/.venv/bin/python"
+
+echo "== ruff check ."
+"$here/.venv/bin/ruff" check .
 
 echo "== pytest, 1 rank"
 "$py" -m pytest -q -p no:cacheprovider --basetemp=/tmp/granfem-pytest-serial "$@"

@@ -113,3 +113,15 @@ def test_average_element_matrix_is_orientation_average():
     thetas = np.linspace(0, 2 * np.pi, 720, endpoint=False)
     mean = np.mean([paper_element(th, rbar, rbar, kn, kt) for th in thetas], axis=0)
     np.testing.assert_allclose(average_element_matrix(kn, kt, rbar), mean, atol=1e-12)
+
+
+def test_average_kinematics_give_eq_22():
+    from granfem.model.element import average_kinematics
+
+    b, springs = average_kinematics(2, 1.0, 0.3, 0.7, rotations=True)
+    k = element_matrices(b, springs)
+    np.testing.assert_allclose(k[1], average_element_matrix(1.0, 0.3, 0.7), rtol=0, atol=1e-15)
+    b, springs = average_kinematics(1, 1.0, 0.0, 0.7, rotations=False)
+    keep = [0, 1, 3, 4]
+    np.testing.assert_allclose(element_matrices(b, springs)[0],
+                               average_element_matrix(1.0, 0.0, 0.7)[np.ix_(keep, keep)])

@@ -128,7 +128,9 @@ def test_relabelled_shifted_and_tiled_give_the_same_moduli(network_case):
                          shift=shift).validate()
     shifted = Packing(box=pk.box, x=pk.x + np.array([3.7, -11.2]), r=pk.r,
                       contacts=pk.contacts, shift=pk.shift).validate()
-    for variant in (relabelled, shifted, tile(pk, 2, 2)):
+    tiled = tile(pk, 2, 2)
+    tiled.validate()  # valid by construction: the validation finds nothing
+    for variant in (relabelled, shifted, tiled):
         response, *_ = respond(variant, kt)
         assert_moduli_close(response.stress_based, reference.stress_based)
 

@@ -284,3 +284,16 @@ def test_lapack_cholesky_binding_against_numpy():
     np.testing.assert_allclose(np.triu(u), np.linalg.cholesky(a).T, rtol=1e-12, atol=1e-12)
     singular = np.ones((3, 3))
     assert cholesky_in_place(singular) > 0  # not positive definite: LAPACK's info
+
+
+def test_kernels_are_warmed_for_the_types_predict_uses():
+    """load_kernels compiles/loads exactly the signature predict calls (no compilation in
+    the first timed order)."""
+    from granfem.solvers.patches import load_kernels, solve_patches
+
+    load_kernels()
+    before = list(solve_patches.signatures)
+    system = GlobalSystem(build_network(perturbed_lattice(6, 6, seed=2)), ContactLaw(1.0, 0.5))
+    predict(system, 2)
+    assert list(solve_patches.signatures) == before and len(before) == 1
+    system.destroy()

@@ -93,6 +93,21 @@ def average_element_matrix(kn: float, kt: float, mean_radius: float) -> np.ndarr
     return k
 
 
+def average_kinematics(m: int, kn: float, kt: float, mean_radius: float, rotations: bool):
+    """(B-bar, S-bar) with B-bar^T S-bar B-bar = K-bar of Eq. 22 for each of ``m`` contacts:
+    rows u^q - u^p (both components, stiffness (k_n + k_t)/2) and, with rotations,
+    w^p + w^q (stiffness R-bar^2 k_t). Shapes (m, 3, 6) and (3,), or (m, 2, 4) and (2,)."""
+    d = 3 if rotations else 2
+    b = np.zeros((m, d, 2 * d))
+    for i in (0, 1):
+        b[:, i, i], b[:, i, d + i] = -1.0, 1.0
+    springs = [0.5 * (kn + kt)] * 2
+    if rotations:
+        b[:, 2, 2] = b[:, 2, 5] = 1.0
+        springs.append(mean_radius**2 * kt)
+    return b, np.array(springs)
+
+
 def affine_relative_displacement(alpha, branch, normal, tangent, arm, rotations=True):
     """Delta^alpha in contact coordinates, (M, 2) or (M, 1): B U^{alpha,c} of Eqs. 16-17.
 

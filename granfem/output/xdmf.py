@@ -43,7 +43,8 @@ def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
                  node_arrays: dict | None = None) -> list[Path]:
     """Write ``<path stem>_particles.xdmf`` and ``<path stem>_contacts.xdmf`` (+ .h5).
 
-    fields: loading -> fluctuation (owned-DOF array); contact_forces: loading -> (n_owned_contacts, k)
+    fields: loading -> fluctuation (owned-DOF array); contact_forces: loading ->
+    (n_owned_contacts, k)
     contact-frame forces (f_n, f_t) of ``system.owned``; node_arrays: name -> array over
     this rank's owned nodes (layout.node_start:node_end)."""
 

@@ -73,7 +73,8 @@ class Packing:
         r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
         contacts = _int_array(src, "contacts", self.contacts, (None, 2))
         m = len(contacts)
-        shift = _int_array(src, "shift", self.shift, (m,), shape_text="(M, 2) with M = len(contacts)",
+        shift = _int_array(src, "shift", self.shift, (m,),
+                           shape_text="(M, 2) with M = len(contacts)",
                            ncols=2)
         if np.any(box <= 0):
             raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
@@ -159,6 +160,12 @@ def _check_duplicates(src, contacts, shift):
     swap = p > q
     key = np.column_stack([np.where(swap, q, p), np.where(swap, p, q),
                            np.where(swap[:, None], -shift, shift)])
+    packed = _pack_rows(key)
+    if packed is not None:  # one int64 per contact: a 1D sort instead of unique rows
+        order = np.argsort(packed, kind="stable")
+        repeated = np.flatnonzero(packed[order][1:] == packed[order][:-1])
+        if not repeated.size:
+            return
     _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
     if np.any(counts > 1):
         dup_key = key[first[np.argmax(counts > 1)]]
@@ -166,6 +173,19 @@ def _check_duplicates(src, contacts, shift):
         raise InputError(src, "contacts", f"each contact once, but contacts "
                          f"{_few(where)} are all the pair {dup_key[:2].tolist()} with image "
                          f"{dup_key[2:].tolist()} ({int(np.sum(counts > 1))} pairs repeated)")
+
+
+def _pack_rows(key: np.ndarray):
+    """Rows of non-negative-offset integers packed into one int64 each, or None if they
+    do not fit."""
+    low = key.min(axis=0) if len(key) else np.zeros(key.shape[1], dtype=np.int64)
+    span = (key.max(axis=0) - low + 1) if len(key) else np.ones(key.shape[1], dtype=np.int64)
+    if float(np.prod(span.astype(float))) >= 2.0**62:
+        return None
+    packed = np.zeros(len(key), dtype=np.int64)
+    for column in range(key.shape[1]):
+        packed = packed * int(span[column]) + (key[:, column] - low[column])
+    return packed
 
 
 def _few(indices, shown=5) -> str:

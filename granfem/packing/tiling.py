@@ -1,7 +1,8 @@
 """Tiling a periodic packing k_x x k_y times: the same material in a bigger box.
 
 Its exact moduli, mean-field moduli and statistics are those of the original (tested), so
-tiling is a fair way to scale N in benchmarks."""
+tiling is a fair way to scale N in benchmarks. The tiled packing is valid by construction
+when the original is (tested: it passes ``Packing.validate``)."""
 
 from __future__ import annotations
 
@@ -44,5 +45,7 @@ def tile(packing: Packing, kx: int, ky: int | None = None) -> Packing:
         elif value.shape[:1] == (n,):
             extra[name] = np.tile(value, (kx * ky,) + (1,) * (value.ndim - 1))
     attrs = {**packing.attrs, "tiled": [kx, ky]}
-    return Packing(box=new_box, x=x, r=r, contacts=contacts, shift=shift, extra=extra,
-                   attrs=attrs, source=f"{packing.source} tiled {kx}x{ky}").validate()
+    # valid by construction from a valid packing: not validated again (seconds at 10^6)
+    return Packing(box=new_box, x=x, r=r, contacts=contacts.astype(np.int64),
+                   shift=shift.astype(np.int64), extra=extra, attrs=attrs,
+                   source=f"{packing.source} tiled {kx}x{ky}")

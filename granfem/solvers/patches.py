@@ -33,6 +33,7 @@ from numba.np.linalg import ensure_lapack
 from granfem.model.neighbourhood import hop_sets
 
 RING_MIN = 96  # DOFs from which elimination by rings beats dense Cholesky (measured)
+CSR_INDEX = np.int32  # PETSc's IntType in this build: the submatrix's CSR index type
 
 
 class PatchMode(IntEnum):
@@ -266,18 +267,20 @@ def patch_matrix(ptr, nodes, d, a_ptr, a_idx, a_val, n_union, i):
 
 
 def load_kernels() -> float:
-    """Load (or, the first time on a machine, compile) the numba kernels on tiny inputs.
+    """Load (or, the first time on a machine, compile) the numba kernels on tiny inputs of
+    the types :func:`granfem.solvers.subassembly.predict` passes (PETSc's 32-bit CSR).
 
-    A once-per-process cost (about 0.2-0.7 s from numba's on-disk cache, several seconds
-    when compiling): call it before timing ``predict``. Returns the seconds it took."""
+    A once-per-process cost: numba's on-disk cache is read (seconds the first time, when
+    the kernels are compiled). Returns the seconds it took."""
     t = time.perf_counter()
     ptr = np.array([0, 1], dtype=np.int64)
     one = np.zeros(1, dtype=np.int64)
     hop_sets(np.array([0, 1, 2], dtype=np.int64), np.array([1, 0], dtype=np.int64), [0], 1)
-    a_ptr = np.array([0, 1], dtype=np.int64)
-    for mode in (0, 1, 2, 3):
-        solve_patches(ptr, one.copy(), one.copy(), one + 1, 1, a_ptr,
-                       np.zeros(1, dtype=np.int64), np.ones(1), np.ones((1, 1)), mode, 1e-10,
-                       np.zeros((1, 1, 1)), one.copy(), one.copy(), np.zeros(1), np.zeros(1), 0)
-    patch_matrix(ptr, one.copy(), 1, a_ptr, np.zeros(1, dtype=np.int64), np.ones(1), 1, 0)
+    a_ptr = np.array([0, 1], dtype=CSR_INDEX)
+    a_idx = np.zeros(1, dtype=CSR_INDEX)
+    for mode in PatchMode:
+        solve_patches(ptr, one.copy(), one.copy(), one + 1, 1, a_ptr, a_idx, np.ones(1),
+                      np.ones((1, 1)), int(mode), 1e-10, np.zeros((1, 1, 1)), one.copy(),
+                      one.copy(), np.zeros(1), np.zeros(1), 0)
+    patch_matrix(ptr, one.copy(), 1, a_ptr, a_idx, np.ones(1), 1, 0)
     return time.perf_counter() - t

@@ -47,11 +47,11 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from granfem.model.element import average_element_matrix
+from granfem.model.element import average_kinematics
 from granfem.model.loadings import LOADINGS
 from granfem.model.neighbourhood import HopSets, adjacency, hop_sets
 from granfem.solvers import subassembly_report as report
-from granfem.solvers.patches import RING_MIN, PatchMode, solve_patches
+from granfem.solvers.patches import CSR_INDEX, RING_MIN, PatchMode, solve_patches
 from granfem.solvers.threads import blas_threads
 
 STIFFNESS = ("local", "average")
@@ -85,7 +85,9 @@ def patch_sets(system, order: int) -> PatchSets:
     indptr, indices = adjacency(nw.n_nodes, nw.contacts)
     sources = np.arange(lay.node_start, lay.node_end, dtype=np.int64)
     hs = hop_sets(indptr, indices, sources, order)
-    union = np.unique(hs.nodes)
+    member = np.zeros(nw.n_nodes, dtype=bool)
+    member[hs.nodes] = True
+    union = np.flatnonzero(member)
     where = np.full(nw.n_nodes, -1, dtype=np.int64)
     where[union] = np.arange(len(union))
     return PatchSets(hops=hs, union=union, local_nodes=where[hs.nodes])
@@ -100,8 +102,9 @@ class Union:
         dofs = (union_nodes[:, None] * d + np.arange(d)).ravel().astype(PETSc.IntType)
         index = PETSc.IS().createGeneral(dofs, comm=PETSc.COMM_SELF)
         sub = matrix.createSubMatrices([index], [index])[0]
-        indptr, indices, data = sub.getValuesCSR()
-        self.csr = (indptr.astype(np.int64), indices.astype(np.int64), data.copy())
+        # fresh arrays; PETSc's index type is the one the kernels are warmed for
+        self.csr = tuple(np.asarray(a, dtype=t) for a, t in
+                         zip(sub.getValuesCSR(), (CSR_INDEX, CSR_INDEX, np.float64)))
         sub.destroy()
         local = PETSc.Vec().createSeq(len(dofs), comm=PETSc.COMM_SELF)
         rhs = np.empty((len(alphas), len(dofs)))
@@ -121,12 +124,9 @@ class Union:
 
 def average_matrix(system) -> PETSc.Mat:
     """K-bar of Eq. 22 assembled over the network's contacts (Eq. 24's left-hand side)."""
-    kbar = average_element_matrix(system.law.kn, system.law.kt, system.network.mean_radius)
-    if system.layout.d == 2:
-        keep = [0, 1, 3, 4]
-        kbar = kbar[np.ix_(keep, keep)]
-    elements = np.broadcast_to(kbar, (len(system.touching),) + kbar.shape)
-    return system.assemble(np.ascontiguousarray(elements), system.touching)
+    b, springs = average_kinematics(len(system.touching), system.law.kn, system.law.kt,
+                                    system.network.mean_radius, system.law.rotations)
+    return system.assemble(b, springs, system.touching)
 
 
 def _check(stiffness, singular, rcond, kernel):

@@ -122,9 +122,10 @@ def conditioning(system, sets, part, mode, lam_max, lam_min, diag: dict, point_d
     hs = sets.hops
     n_patch = len(hs.sources)
     if mode != PatchMode.PINV:  # the pseudo-inverse pass already has the eigenvalues
+        unused = np.zeros((n_patch, part.rhs.shape[0], d))
         with blas_threads(1):
             solve_patches(hs.ptr, sets.local_nodes, hs.hops, hs.n_outer, d, *part.csr, part.rhs,
-                          int(PatchMode.EIGENVALUES), 1.0, np.zeros((n_patch, part.rhs.shape[0], d)),
+                          int(PatchMode.EIGENVALUES), 1.0, unused,
                           np.zeros(n_patch, dtype=np.int64), np.zeros(n_patch, dtype=np.int64),
                           lam_max, lam_min, 0)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -27,7 +27,6 @@ from petsc4py import PETSc
 
 from granfem.model.element import (
     affine_relative_displacement,
-    element_matrices,
     kinematic_matrix,
     spring_stiffness,
 )
@@ -95,6 +94,29 @@ class Layout:
                            minlength=self.n_local_dofs)
 
 
+def _aij_with_arrays(local: sp.csr_matrix, lay: Layout, comm) -> PETSc.Mat:
+    """A distributed AIJ matrix over this rank's rows ``local`` (sorted CSR, global columns),
+    handed over without copies: split into the diagonal block (owned columns, local
+    numbering) and the off-diagonal part (global numbering), as PETSc stores it."""
+    index = PETSc.IntType
+    sizes = ((lay.n_local_dofs, lay.n_dofs),) * 2
+    if comm.Get_size() == 1:
+        csr = (local.indptr.astype(index), local.indices.astype(index), local.data)
+    else:
+        own = (local.indices >= lay.dof_start) & (local.indices < lay.dof_end)
+        row = np.repeat(np.arange(local.shape[0]), np.diff(local.indptr))
+
+        def part(mask, shift):
+            ptr = np.zeros(local.shape[0] + 1, dtype=index)
+            np.cumsum(np.bincount(row[mask], minlength=local.shape[0]), out=ptr[1:])
+            return ptr, (local.indices[mask] - shift).astype(index), local.data[mask]
+
+        csr = (part(own, lay.dof_start), part(~own, 0))
+    mat = PETSc.Mat().createAIJWithArrays(size=sizes, csr=csr, comm=comm)
+    mat.assemble()
+    return mat
+
+
 class GlobalSystem:
     """K (Eqs. 14, 16 summed over every contact) and the affine loads, for one contact law."""
 
@@ -118,8 +140,7 @@ class GlobalSystem:
     def matrix(self) -> PETSc.Mat:
         """The global stiffness matrix, assembled on first use (collective)."""
         if self._matrix is None:
-            self._matrix = self.assemble(element_matrices(self._b_touching, self.springs),
-                                         self.touching)
+            self._matrix = self.assemble(self._b_touching, self.springs, self.touching)
         return self._matrix
 
     # -- element algebra on a subset of contacts ---------------------------------------
@@ -142,22 +163,22 @@ class GlobalSystem:
                                self.layout.node_dofs(ends[:, 1])], axis=1)
 
     # -- assembly --------------------------------------------------------------------
-    def assemble(self, elements: np.ndarray, contacts: np.ndarray) -> PETSc.Mat:
-        """Sum element matrices (len(contacts), 2d, 2d) into a distributed AIJ matrix."""
+    def assemble(self, b: np.ndarray, springs: np.ndarray, contacts: np.ndarray) -> PETSc.Mat:
+        """K = sum_c T^cT B^cT S B^c T^c (Eqs. 14, 16) over ``contacts`` (those touching this
+        rank's rows) as one sparse product: with B the (k M) x n_dofs matrix stacking each
+        contact's kinematic rows ``b`` (M, k, 2d) and S = diag(``springs``) repeated, this
+        rank's rows are (B^T)_owned S B. The CSR arrays are handed to PETSc as they are
+        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
         lay = self.layout
-        dofs = self.contact_dofs(contacts)
-        rows = np.broadcast_to(dofs[:, :, None], elements.shape).ravel()
-        cols = np.broadcast_to(dofs[:, None, :], elements.shape).ravel()
-        mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
-        local = sp.csr_matrix((elements.ravel()[mine], (rows[mine] - lay.dof_start, cols[mine])),
-                              shape=(lay.n_local_dofs, lay.n_dofs))
-        local.sum_duplicates()
+        m, k, width = b.shape
+        cols = np.broadcast_to(self.contact_dofs(contacts)[:, None, :], (m, k, width))
+        big_b = sp.csr_matrix((b.reshape(-1), cols.reshape(-1),
+                               np.arange(0, m * k * width + 1, width)), shape=(m * k, lay.n_dofs))
+        owned_bt = big_b.T.tocsr()[lay.dof_start:lay.dof_end]
+        owned_bt.data *= np.tile(springs, m)[owned_bt.indices]
+        local = owned_bt @ big_b
         local.sort_indices()
-        mat = PETSc.Mat().createAIJ(size=((lay.n_local_dofs, lay.n_dofs),) * 2,
-                                    csr=(local.indptr.astype(PETSc.IntType),
-                                         local.indices.astype(PETSc.IntType), local.data),
-                                    comm=self.comm)
-        mat.assemble()
+        mat = _aij_with_arrays(local, lay, self.comm)
         mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return mat
 
@@ -190,12 +211,16 @@ class GlobalSystem:
         """Fluctuation DOFs W (Eq. 12) of every owned contact, shape (len(owned), 2d)."""
         vec = self.layout.wrap(field)
         if self._ghosts is None:
-            dofs = self.contact_dofs(self.owned)
-            needed, inverse = np.unique(dofs, return_inverse=True)
+            # the nodes the owned contacts touch, their DOFs gathered into one local vector
+            ends = self.network.contacts[self.owned]
+            nodes, inverse = np.unique(ends, return_inverse=True)
+            d = self.layout.d
+            needed = self.layout.node_dofs(nodes).ravel()
+            slots = self.layout.node_dofs(inverse.reshape(ends.shape).ravel()).reshape(
+                len(ends), 2 * d)
             index = PETSc.IS().createGeneral(needed.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
             local = PETSc.Vec().createSeq(len(needed), comm=PETSc.COMM_SELF)
-            self._ghosts = (PETSc.Scatter().create(vec, index, local, None), local,
-                            inverse.reshape(dofs.shape))
+            self._ghosts = (PETSc.Scatter().create(vec, index, local, None), local, slots)
             index.destroy()
         scatter, local, inverse = self._ghosts
         scatter.scatter(vec, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
