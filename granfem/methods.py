@@ -18,7 +18,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from mpi4py import MPI
 
 from granfem.model.element import contact_forces
 from granfem.model.loadings import LOADINGS, loadings_for
@@ -26,7 +25,6 @@ from granfem.moduli import Moduli, evaluate, uniform_strain_isotropic
 
 ZERO_MODULUS = 1e-12  # |M| below this fraction of the mean-field value is a mechanism's zero
 OUTLIER_FACTOR = 10.0  # a prediction this many times the uniform-strain value is flagged
-EPS = np.finfo(float).eps
 
 
 def moduli_record(ratio, method, moduli: Moduli, wall_s, **extra) -> dict:
@@ -82,28 +80,13 @@ def relative_errors(m: Moduli, exact: Moduli | None) -> dict:
     return out
 
 
-def residual_status(system, solution, tol, log, ratio) -> dict:
-    """Compare the equilibrium residual with the tolerance and with its round-off floor.
-
-    A particle's resultant is a sum of contact terms k (Delta^alpha + B W) that cancel;
-    where the equilibrium forces are far smaller than those terms (k_t/k_n -> 0 below
-    isostaticity, where the fluctuations nearly cancel the mean field), double precision
-    cannot resolve the resultant better than about eps * (largest contact term) * (most
-    contacts on a particle), which relative to the mean normal force is the floor here."""
+def residual_status(solution, tol, log, ratio) -> dict:
+    """Each loading's equilibrium residual against the tolerance and its round-off floor
+    (granfem.solvers.global_solve.equilibrium_residual): ``ok``, ``round-off limited``
+    (within 10x the floor, warned of) or ``above tolerance`` (warned of)."""
     status = {}
-    degree = np.bincount(system.network.contacts.ravel(), minlength=system.network.n_nodes).max()
-    b_abs = np.abs(system.kinematics(system.owned))
-    for name, field in solution.fields.items():
-        alpha = LOADINGS[name]
-        fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
-        affine = np.abs(system.affine_relative_displacement(alpha, system.owned))
-        terms = affine + np.einsum("mki,mi->mk", b_abs,
-                                   np.abs(system.gather_contact_dofs(field)))
-        largest = float(np.max(terms @ system.springs, initial=0.0))
-        largest = system.comm.allreduce(largest, op=MPI.MAX)
-        sums = system.comm.allreduce(np.array([np.abs(fn).sum(), len(fn)]), op=MPI.SUM)
-        mean_fn = sums[0] / max(sums[1], 1)
-        floor = EPS * degree * largest / mean_fn if mean_fn > 0 else float("inf")
+    for name in solution.fields:
+        floor = solution.residual_floor[name]
         worst = max(solution.residual_force[name], solution.residual_moment[name])
         if worst <= tol:
             state = "ok"
@@ -111,8 +94,7 @@ def residual_status(system, solution, tol, log, ratio) -> dict:
             state = "round-off limited"
             log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
                      f"{tol:g}, at the double-precision floor {floor:.2e}: the contact terms "
-                     f"that cancel in a resultant are up to {largest / mean_fn:.2e} times the "
-                     f"mean normal force")
+                     f"that cancel in a resultant are far larger than the forces")
         else:
             state = "above tolerance"
             log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
@@ -254,7 +236,7 @@ class RatioStudy:
                               f"mechanism that accommodates every strain): reported as 0")
                 status = {name: {"state": "mechanism"} for name in solution.fields}
             else:
-                status = residual_status(system, solution, self.scene["analysis"]["residual_tol"],
+                status = residual_status(solution, self.scene["analysis"]["residual_tol"],
                                          self.log, self.ratio)
         status_s = time.perf_counter() - t0
         output_s = self._write_fields("global", solution.fields)

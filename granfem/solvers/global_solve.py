@@ -41,6 +41,7 @@ DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_
 MUMPS_ORDERING = 2  # ICNTL(7): AMF (this MUMPS has no METIS/SCOTCH; AMF fills less than PORD)
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
 MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
+EPS = np.finfo(float).eps
 
 
 @dataclass
@@ -50,6 +51,7 @@ class Solution:
     fields: dict                       # loading -> owned-DOF array (zero-mean fluctuations)
     residual_force: dict               # loading -> max |resultant force| / mean |f_n|
     residual_moment: dict              # loading -> max |moment| / (mean |f_n| R-bar)
+    residual_floor: dict               # loading -> what double precision can resolve
     floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS factorisation)
     iterations: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
@@ -226,17 +228,29 @@ def remove_mean_translation(field: np.ndarray, layout) -> None:
     local[:, :2] -= mean
 
 
-def equilibrium_residual(system: GlobalSystem, alpha, field: np.ndarray) -> tuple[float, float]:
-    """Section 4's measure (granfem.model.equilibrium) of the field under ``alpha``."""
+def equilibrium_residual(system: GlobalSystem, alpha, field: np.ndarray):
+    """Section 4's measure (granfem.model.equilibrium) of the field under ``alpha``, and its
+    round-off floor: (force ratio, moment ratio, floor).
+
+    A particle's resultant is a sum of contact terms k (Delta^alpha + B W) that cancel;
+    where the equilibrium forces are far smaller than those terms (k_t/k_n -> 0 below
+    isostaticity, where the fluctuations nearly cancel the mean field), double precision
+    cannot resolve the resultant better than about eps * (largest contact term) * (most
+    contacts on a particle), which relative to the mean normal force is the floor."""
     res = system.generalised_force(alpha, field).reshape(-1, system.layout.d)
     moment = res[:, 2] if system.layout.d == 3 else np.zeros(0)
     fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
     fmax, mmax, total, loaded = residual_parts(res[:, :2], moment, fn)
     comm = system.comm
+    largest = comm.allreduce(system.largest_contact_term(alpha, field), op=MPI.MAX)
     fmax, mmax = comm.allreduce(fmax, op=MPI.MAX), comm.allreduce(mmax, op=MPI.MAX)
     total, loaded = comm.allreduce(np.array([total, loaded], dtype=float), op=MPI.SUM)
     force, moment = section4_residual(fmax, mmax, total, int(loaded), system.network.mean_radius)
-    return float(force), float(moment)
+    nw = system.network
+    degree = int(np.bincount(nw.contacts.ravel(), minlength=nw.n_nodes).max())
+    mean_fn = total / loaded if loaded else 0.0
+    floor = EPS * degree * largest / mean_fn if mean_fn > 0 else float("inf")
+    return float(force), float(moment), float(floor)
 
 
 def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int = 0,
@@ -247,17 +261,18 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
     factorisation, or the preconditioner's set-up), ``solves_s`` and ``residual_s``."""
     solver = GlobalSolver(system, pin_node=pin_node, options=options)
     try:
-        fields, res_f, res_m, its = {}, {}, {}, {}
+        fields, res_f, res_m, floor, its = {}, {}, {}, {}, {}
         t0 = time.perf_counter()
         for name in loadings:
             fields[name], its[name] = solver.solve(LOADINGS[name])
         solves_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         for name in loadings:
-            res_f[name], res_m[name] = equilibrium_residual(system, LOADINGS[name], fields[name])
+            res_f[name], res_m[name], floor[name] = equilibrium_residual(
+                system, LOADINGS[name], fields[name])
         residual_s = time.perf_counter() - t0
         return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
-                        floppy_modes=solver.floppy_modes, iterations=its,
+                        residual_floor=floor, floppy_modes=solver.floppy_modes, iterations=its,
                         timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
                                  "residual_s": residual_s},
                         options=solver.options)

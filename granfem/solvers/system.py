@@ -87,11 +87,6 @@ class Layout:
         return PETSc.Vec().createWithArray(field, size=(self.n_local_dofs, self.n_dofs),
                                            comm=self.comm)
 
-    def sum_rows(self, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """Owned part of a vector given as (global row, value) pairs, duplicates summed."""
-        mine = (rows >= self.dof_start) & (rows < self.dof_end)
-        return np.bincount(rows[mine] - self.dof_start, weights=values[mine],
-                           minlength=self.n_local_dofs)
 
 
 def _aij_with_arrays(local: sp.csr_matrix, lay: Layout, comm) -> PETSc.Mat:
@@ -133,6 +128,11 @@ class GlobalSystem:
         self.arm = network.arms(law.lever_arm)
         self._b_touching = self.kinematics(self.touching)
         self._b_owned = self._b_touching[np.searchsorted(self.touching, self.owned)]
+        self._touching_dofs = self.contact_dofs(self.touching)
+        rows = self._touching_dofs.ravel()
+        self._load_mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
+        self._load_rows = rows[self._load_mine] - lay.dof_start
+        self._loads = {}
         self._matrix = None
         self._ghosts = None
 
@@ -171,7 +171,8 @@ class GlobalSystem:
         (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
         lay = self.layout
         m, k, width = b.shape
-        cols = np.broadcast_to(self.contact_dofs(contacts)[:, None, :], (m, k, width))
+        dofs = self._touching_dofs if contacts is self.touching else self.contact_dofs(contacts)
+        cols = np.broadcast_to(dofs[:, None, :], (m, k, width))
         big_b = sp.csr_matrix((b.reshape(-1), cols.reshape(-1),
                                np.arange(0, m * k * width + 1, width)), shape=(m * k, lay.n_dofs))
         owned_bt = big_b.T.tocsr()[lay.dof_start:lay.dof_end]
@@ -189,11 +190,15 @@ class GlobalSystem:
         return vec
 
     def affine_load_array(self, alpha) -> np.ndarray:
-        """The owned rows of the affine load b (see :meth:`affine_load`)."""
-        c = self.touching
-        force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
-                           self.affine_relative_displacement(alpha, c))
-        return self.layout.sum_rows(self.contact_dofs(c).ravel(), force.ravel())
+        """The owned rows of the affine load b (see :meth:`affine_load`); kept per alpha."""
+        key = tuple(np.asarray(alpha, dtype=float).ravel())
+        if key not in self._loads:
+            force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
+                               self.affine_relative_displacement(alpha, self.touching))
+            self._loads[key] = np.bincount(self._load_rows,
+                                           weights=force.ravel()[self._load_mine],
+                                           minlength=self.layout.n_local_dofs)
+        return self._loads[key]
 
     def generalised_force(self, alpha, field: np.ndarray) -> np.ndarray:
         """b - K u on the owned DOFs: each particle's resultant force (and moment) under the
@@ -236,6 +241,14 @@ class GlobalSystem:
             delta = delta + np.einsum("mki,mi->mk", self._b_owned,
                                       self.gather_contact_dofs(field))
         return delta
+
+    def largest_contact_term(self, alpha, field: np.ndarray) -> float:
+        """max over owned contacts of k (|Delta^alpha| + |B| |W|): the size of the terms that
+        cancel in a particle's resultant (for its round-off floor)."""
+        terms = np.abs(self.affine_relative_displacement(alpha, self.owned))
+        terms += np.einsum("mki,mi->mk", np.abs(self._b_owned),
+                           np.abs(self.gather_contact_dofs(field)))
+        return float(np.max(terms @ self.springs, initial=0.0))
 
     def destroy(self):
         if self._matrix is not None:
