@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granfem.packing import dem as dem_now  # noqa: E402
-from granfem.packing.generate import _scale_to  # noqa: E402
+from granfem.packing.search import scale_to  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 
 
@@ -46,7 +46,7 @@ def relaxing_system(module, packing, frac):
     p = packing.attrs["params"]
     dem = module.DEM(packing.x, packing.r, packing.box, kn=p["kn"], kt=p["kt_ratio"] * p["kn"],
                      mu=p["mu"], dt_frac=p["dt_frac"], skin=0.25 * p["mean_diameter"])
-    _scale_to(dem, dem.packing_fraction() * (1.0 + frac))  # the generator's affine rescaling
+    scale_to(dem, dem.packing_fraction() * (1.0 + frac))  # the generator's affine rescaling
     dem.set_masses(uniform=True)
     return dem
 

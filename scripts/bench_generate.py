@@ -42,12 +42,14 @@ def main(argv=None):
             at = packing.attrs
             row = {"preset": preset, "N": n, "wall_s": wall, "steps": at["steps"],
                    "us_per_particle_step": 1e6 * wall / (at["steps"] * n),
-                   "gamma": at["stat_gamma"], "eta": at["stat_eta"],
+                   "coordination": at["stat_coordination"],
+                   "packing_fraction": at["stat_packing_fraction"],
                    "residual": at["stat_residual"], "pressure": at["stat_pressure"]}
             rows.append(row)
             print(f"{preset} N={n:6d}: {wall:8.1f} s, {at['steps']:7d} steps, "
                   f"{row['us_per_particle_step']:.3f} us/particle/step, Gamma "
-                  f"{row['gamma']:.3f}, eta {row['eta']:.4f}, residual {row['residual']:.1e}",
+                  f"{row['coordination']:.3f}, eta {row['packing_fraction']:.4f}, "
+                  f"residual {row['residual']:.1e}",
                   flush=True)
             if a.out:
                 write_packing(Path(a.out) / f"packing_{preset}_N{n}.h5", packing)

@@ -28,14 +28,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granfem.packing.dem import DEM  # noqa: E402
-from granfem.packing.generate import DEFAULTS, _scale_to  # noqa: E402
+from granfem.packing.params import DEFAULTS  # noqa: E402
+from granfem.packing.search import scale_to  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 
 
 def relax(packing, frac, gain, target, tol, budget, chunk=1000):
     """(steps to residual 1e-3, steps to tol, seconds, final P, final eta, converged)."""
     dem = DEM(packing.x, packing.r, packing.box, kn=1.0, kt=0.0, mu=0.0, skin=0.25)
-    _scale_to(dem, dem.packing_fraction() * (1.0 + frac))  # the generator's affine rescaling
+    scale_to(dem, dem.packing_fraction() * (1.0 + frac))  # the generator's affine rescaling
     dem.set_masses(uniform=True)
     dem.fire = None
     servo = dict(servo="pressure", p_target=target, servo_gain=gain, edot_max=50.0 * gain,

@@ -4,8 +4,10 @@ import math
 
 import numpy as np
 
-from granfem.packing.dem import DEM, neighbour_pairs
-from granfem.packing.generate import initial_gas, resolve_params
+from granfem.packing.dem import DEM
+from granfem.packing.neighbours import neighbour_pairs
+from granfem.packing.gas import initial_gas
+from granfem.packing.params import resolve_params
 
 
 def gas(n=200, eta0=0.6, seed=3):

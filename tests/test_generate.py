@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from granfem.packing.filtering import filter_contacts
-from granfem.packing.generate import (contact_distribution, contact_forces, generate,
-                                      generate_cached, packing_statistics, params_key)
+from granfem.model.equilibrium import residual
+from granfem.packing.generate import (contact_distribution, generate, generate_cached,
+                                      packing_statistics, params_key, stored_contact_forces)
 from granfem.packing.io import read_packing
+from granfem.packing.protocol import generator_versions
 
 INPUTS = Path(__file__).resolve().parents[1] / "inputs"
 PAPER = {"G353": 3.53, "G408": 4.08, "G429": 4.29}
@@ -63,13 +65,15 @@ def check_shipped(path, n):
     name = path.name.split("_")[1]
     stats = packing_statistics(packing)
     assert stats["N"] == n
-    assert abs(stats["gamma"] - PAPER[name]) <= 0.03
-    assert abs(packing.attrs["stat_gamma"] - stats["gamma"]) <= 1e-12
-    # static equilibrium, checked independently from the stored forces
-    F, T, sigma = contact_forces(packing)
+    assert abs(stats["coordination"] - PAPER[name]) <= 0.03
+    stored = packing.attrs.get("stat_coordination", packing.attrs.get("stat_gamma"))
+    assert abs(stored - stats["coordination"]) <= 1e-12
+    # static equilibrium, checked independently from the stored forces: Section 4's measure
+    F, T, sigma = stored_contact_forces(packing)
     mean_fn = packing.extra["fn"].mean()
     assert np.linalg.norm(F, axis=1).max() <= 1e-6 * mean_fn
-    assert (np.abs(T) / packing.r).max() <= 1e-6 * mean_fn
+    assert np.abs(T).max() <= 1e-6 * mean_fn * packing.r.mean()
+    assert max(residual(F, T, packing.extra["fn"], packing.r.mean())) <= 1e-6
     assert np.all(packing.extra["fn"] > 0)
     mu = packing.attrs["params"]["mu"]
     assert np.all(np.abs(packing.extra["ft"]) <= mu * packing.extra["fn"] * (1 + 1e-12))
@@ -91,20 +95,36 @@ def test_shipped_small_packing_statistics(name):
     check_shipped(INPUTS / f"packing_{name}_N2000.h5", 2000)
 
 
+def same_compiler(packing) -> bool:
+    """The file was made by this numba and LLVM (older files, without the record, by numba
+    0.68.1, the only version exercised before it was recorded)."""
+    made = packing.attrs.get("generator_versions", {"numba": "0.68.1"})
+    now = generator_versions()
+    return all(made.get(k, now[k]) == now[k] for k in ("numba", "llvmlite"))
+
+
 @pytest.mark.parametrize("name", sorted(PAPER))
 def test_shipped_small_packing_is_what_the_generator_makes(name, comm):
-    """Regenerating a shipped 2,000-disk packing from its stored parameters gives it again,
-    bit for bit: the files are the code's, and a change to the DEM or the protocols that
-    alters what a preset makes cannot pass unnoticed."""
+    """Regenerating a shipped 2,000-disk packing from its stored parameters gives it again:
+    bit for bit with the numba/LLVM that made it (a change to the DEM or the protocols that
+    alters what a preset makes cannot pass unnoticed), otherwise the same statistics within
+    the seed scatter (another compiler may round the force sums differently, and the
+    trajectories are chaotic)."""
     if comm.size > 1:
         pytest.skip("the DEM is serial: one rank's run covers it")
     shipped = read_packing(INPUTS / f"packing_{name}_N2000.h5")
     again = generate(shipped.attrs["params"], progress=False)
-    assert again.attrs["steps"] == shipped.attrs["steps"]
-    assert np.array_equal(again.x, shipped.x) and np.array_equal(again.box, shipped.box)
-    assert np.array_equal(again.contacts, shipped.contacts)
-    assert np.array_equal(again.extra["fn"], shipped.extra["fn"])
-    assert np.array_equal(again.extra["ft"], shipped.extra["ft"])
+    if same_compiler(shipped):
+        assert again.attrs["steps"] == shipped.attrs["steps"]
+        assert np.array_equal(again.x, shipped.x) and np.array_equal(again.box, shipped.box)
+        assert np.array_equal(again.contacts, shipped.contacts)
+        assert np.array_equal(again.extra["fn"], shipped.extra["fn"])
+        assert np.array_equal(again.extra["ft"], shipped.extra["ft"])
+    else:
+        a, b = again.attrs, packing_statistics(shipped)
+        assert abs(a["stat_coordination"] - b["coordination"]) <= 0.05
+        assert abs(a["stat_packing_fraction"] - b["packing_fraction"]) <= 0.005
+        assert abs(a["stat_pressure"] / b["pressure"] - 1) <= 0.05
 
 
 @pytest.mark.paper
@@ -120,18 +140,18 @@ def test_small_generation_statistics(tmp_path):
     packing = generate({"preset": "G408", "n": 400, "seed": 7}, progress=False)
     a = packing.attrs
     assert a["stat_N"] == 400
-    assert 3.95 <= a["stat_gamma"] <= 4.25  # 400 disks: wider than the 2,000-disk +-0.03
+    assert 3.95 <= a["stat_coordination"] <= 4.25  # 400 disks: wider than the 2,000-disk +-0.03
     assert a["stat_residual"] <= 1e-6
     assert abs(a["stat_pressure"] / 3e-4 - 1) <= 0.05
-    assert 0.80 <= a["stat_eta"] <= 0.87
+    assert 0.80 <= a["stat_packing_fraction"] <= 0.87
 
 
 def test_frictional_generation_is_static_and_loose():
     packing = generate({"preset": "G353", "n": 400, "seed": 2}, progress=False)
     a = packing.attrs
     assert a["stat_residual"] <= 1e-6
-    assert 3.3 <= a["stat_gamma"] <= 3.8
-    assert a["stat_eta"] < 0.83
+    assert 3.3 <= a["stat_coordination"] <= 3.8
+    assert a["stat_packing_fraction"] < 0.83
     assert a["stat_sliding_fraction"] < 0.1
     # reproducible: same seed, same packing
     again = generate({"preset": "G353", "n": 400, "seed": 2}, progress=False)
@@ -168,40 +188,99 @@ def test_generate_cached(tmp_path):
     assert params_key(dict(params, seed=6)) != params_key(params)
 
 
-def test_params_validation_and_psd():
-    from granfem.packing.generate import radii, resolve_params
+def test_psd_moments():
+    from granfem.packing.generate import radii
 
-    with pytest.raises(ValueError, match="unknown generation parameters"):
-        resolve_params({"N": 10})
-    with pytest.raises(ValueError, match="psd"):
-        resolve_params({"psd": "bimodal"})
-    p = resolve_params({"preset": "G408", "mu": 0.5})
-    assert p["mu"] == 0.0 and p["kt_ratio"] == 0.0  # frictionless means frictionless
     for psd in ("lognormal", "uniform"):
         d = 2 * radii(20000, psd, 1.0, 0.25, seed=0)
         assert abs(d.mean() - 1) < 0.01 and abs(d.std() / d.mean() - 0.25) < 0.01
+
+
+@pytest.mark.parametrize("params, key", [
+    ({"N": 10}, "N"),
+    ({"psd": "bimodal"}, "psd"),
+    ({"n": 2}, "n"), ({"n": 0}, "n"), ({"n": 10.5}, "n"), ({"n": "100"}, "n"),
+    ({"seed": -1}, "seed"),
+    ({"pressure": -1e-4}, "pressure"), ({"pressure": 0}, "pressure"),
+    ({"pressure": float("nan")}, "pressure"), ({"pressure": float("inf")}, "pressure"),
+    ({"protocol": "frictional", "mu": -1}, "mu"),
+    ({"preset": "G353", "mu": -1}, "mu"),
+    ({"preset": "G408", "mu": -1}, "mu"),
+    ({"preset": "G408", "mu": 0.5}, "mu"),  # no longer silently reset to 0
+    ({"protocol": "frictional", "kt_ratio": -0.5}, "kt_ratio"),
+    ({"edot": 0}, "edot"), ({"eta0": 0.95}, "eta0"), ({"tol": 0}, "tol"),
+    ({"alpha": True}, "alpha"), ({"engine": "yade"}, "engine"), ({"preset": "G999"}, "preset"),
+    ({"stages": {"mu": 0}}, "stages"),
+    ({"stages": [{"mu": 0.0, "edot": 1e-3}]}, "stages[0]"),
+    ({"stages": [{"mu": 0.0, "edot": 1e-3, "eta": 0.7, "pressure": 1e-3}]}, "stages[0]"),
+    ({"protocol": "frictional", "stages": [{"mu": -1.0, "edot": 1e-3, "eta": 0.7}]},
+     "stages[0].mu"),
+    ({"stages": [{"mu": 0.5, "edot": 1e-3, "eta": 0.7}]}, "stages[0].mu"),
+    ({"stages": [{"mu": 0.0, "edot": 1e-3, "eta": 1.2}]}, "stages[0].eta"),
+    ({"stages": [{"mu": 0.0, "edot": 1e-3, "eta": 0.7, "speed": 1}]}, "stages[0].speed"),
+])
+def test_bad_generation_parameters_name_their_key(params, key):
+    """Issue 13: every bad value is refused before a DEM step, with a one-line message that
+    starts with the key (``mu = -1`` ran 300 s with G353 and was reset to 0 with G408)."""
+    from granfem.packing.params import GenerationParamError, resolve_params
+
+    with pytest.raises(GenerationParamError) as err:
+        resolve_params(params)
+    assert err.value.key == key and str(err.value).startswith(f"{key}: ")
+    assert "\n" not in str(err.value)
+
+
+def test_bad_generation_parameter_in_a_scene_is_an_input_error(tmp_path):
+    from granfem import scene as scenes
+    from granfem.errors import InputError
+
+    path = tmp_path / "s.toml"
+    path.write_text('[packing.generate]\npreset = "G353"\nmu = -1\n')
+    with pytest.raises(InputError, match="mu: a number in"):
+        scenes.load(path)
+
+
+def test_generate_cli_refuses_bad_values(tmp_path, capsys):
+    from granfem.packing.generate import main
+
+    assert main(["--preset", "G353", "--mu", "-1", "-o", str(tmp_path / "p.h5")]) == 2
+    err = capsys.readouterr().err
+    assert "mu:" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "p.h5").exists()
+
+
+def test_frictionless_protocol_is_frictionless_and_cache_key_has_the_protocol_version(
+        monkeypatch):
+    import granfem.packing.cache as cache
+    from granfem.packing.params import resolve_params
+
+    p = resolve_params({"preset": "G408"})
+    assert p["mu"] == 0.0 and p["kt_ratio"] == 0.0
+    key = params_key({"preset": "G408"})
+    monkeypatch.setattr(cache, "PROTOCOL_VERSION", cache.PROTOCOL_VERSION + 1)
+    assert params_key({"preset": "G408"}) != key
 
 
 def test_affine_pressure_slope_is_the_fixed_contact_derivative_and_bounds_the_relaxed_one():
     """dP/deta of an affine rescaling at fixed contacts, against finite differences, and
     above the slope of the relaxed (static) P(eta): the jammed-branch step of the frictionless
     search relies on this bound not to overshoot into the unjammed region."""
-    from granfem.packing.generate import _make_dem, _relax, _scale_to, affine_pressure_slope
+    from granfem.packing.generate import affine_pressure_slope, make_dem, relax, scale_to
 
     packing = read_packing(INPUTS / "packing_G408_N2000.h5")
     p = packing.attrs["params"]
-    dem = _make_dem(p, packing.x, packing.r, packing.box)
+    dem = make_dem(p, packing.x, packing.r, packing.box)
     eta0, P0 = dem.packing_fraction(), dem.pressure
     slope = affine_pressure_slope(dem)
     # compression keeps every contact (decompression opens the ones with ~zero overlap)
     contacts = dem.n_contacts_now()
     h = 1e-9 * eta0
-    _scale_to(dem, eta0 + h)
+    scale_to(dem, eta0 + h)
     assert dem.n_contacts_now() == contacts
     assert abs((dem.pressure - P0) / h / slope - 1) < 1e-5
     # relaxed: compress by 0.1 % and relax to the generator's tolerance at fixed box
-    _scale_to(dem, eta0 * 1.001)
-    _relax(dem, p, progress=lambda *a, **k: None)
+    scale_to(dem, eta0 * 1.001)
+    relax(dem, p, progress=lambda *a, **k: None)
     assert dem.stop_reason == "converged"
     relaxed = (dem.pressure - P0) / (dem.packing_fraction() - eta0)
     assert 0.3 * slope < relaxed < slope
@@ -212,7 +291,7 @@ def test_first_jammed_relaxation_near_jamming_is_moved_above_it():
     ``jam_check_steps`` at a pressure below ``jam_overshoot`` x target has landed just above
     the jamming point, and the box is compressed by ``jam_bump`` (once); without
     ``from_above`` (or above that pressure) the box is left alone."""
-    from granfem.packing.generate import _make_dem, _relax, _scale_to, resolve_params
+    from granfem.packing.generate import make_dem, relax, resolve_params, scale_to
 
     packing = read_packing(INPUTS / "packing_G408_N2000.h5")
     p = resolve_params(dict(packing.attrs["params"], tol=1e-12, max_relax_steps=10000,
@@ -220,10 +299,10 @@ def test_first_jammed_relaxation_near_jamming_is_moved_above_it():
     quiet = lambda *a, **k: None  # noqa: E731
     for from_above, overshoot, bumped in ((True, 3.0, True), (False, 3.0, False),
                                           (True, 0.5, False)):
-        dem = _make_dem(p, packing.x, packing.r, packing.box)
-        _scale_to(dem, dem.packing_fraction() * 1.001)
+        dem = make_dem(p, packing.x, packing.r, packing.box)
+        scale_to(dem, dem.packing_fraction() * 1.001)
         eta = dem.packing_fraction()
-        _relax(dem, dict(p, jam_overshoot=overshoot), quiet, from_above=from_above)
+        relax(dem, dict(p, jam_overshoot=overshoot), quiet, from_above=from_above)
         assert dem.stop_reason == "steps"  # tol 1e-12: the budget ends every relaxation
         expected = eta * (1 + p["jam_bump"]) if bumped else eta
         assert dem.packing_fraction() == pytest.approx(expected, rel=1e-12)

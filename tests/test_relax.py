@@ -9,7 +9,7 @@ import scipy.sparse.linalg as spla
 
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
-from granfem.packing.relax import affine_stress, contact_forces_linear, relax_affine
+from granfem.packing.relax import affine_stress, linear_contact_forces, relax_affine
 
 INPUTS = Path(__file__).resolve().parents[1] / "inputs"
 
@@ -76,7 +76,7 @@ def test_relax_matches_direct_solve(name):
     # displacements agree to the relaxation tolerance (up to near-floppy modes' small part)
     assert np.abs(u - ud).max() <= 1e-3 * np.abs(ud).max()
     # equilibrium of the relaxed field: all particle resultants vanish
-    f = contact_forces_linear(packing, keep, kn, kt, alpha, u, om)
+    f = linear_contact_forces(packing, keep, kn, kt, alpha, u, om)
     p, q = packing.contacts[keep].T
     F = np.zeros((packing.n_particles, 2))
     np.add.at(F, p, f)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from granfem.errors import InputError
-from granfem.packing.dem import neighbour_pairs
+from granfem.packing.neighbours import neighbour_pairs
 from granfem.packing.io import Packing, read_packing
 
 DEFAULT_TOL = 1e-6

@@ -27,11 +27,18 @@ import math
 import numpy as np
 from numba import njit
 
+from granfem.model.equilibrium import residual_parts, section4_residual
+from granfem.packing.fire import FIRE_STATE, FireAction, FireParams, fire_mixing, fire_update
 from granfem.packing.io import Packing
+
+# FIRE's constants in the Jacobi-scaled time unit (stable for dt <= 1)
+FIRE_PARAMS = FireParams(dt_max=1.0, dt_min=1e-3)
 
 
 @njit(cache=True)
-def _contact_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M):
+def _linear_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M, fn):
+    """Resultant forces F and moments M on the particles, and the normal forces fn of the
+    contacts, for the fluctuations (u, om) under alpha (the contact law of the docstring)."""
     for i in range(F.shape[0]):
         F[i, 0] = 0.0
         F[i, 1] = 0.0
@@ -44,10 +51,10 @@ def _contact_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M):
         rot = R[a] * (rot0 + om[a]) + R[b] * (rot0 + om[b])
         dn = d0 * n[c, 0] + d1 * n[c, 1]
         dt = d0 * t[c, 0] + d1 * t[c, 1] - rot
-        fn = kn * dn
+        fn[c] = kn * dn
         ft = kt * dt
-        f0 = fn * n[c, 0] + ft * t[c, 0]
-        f1 = fn * n[c, 1] + ft * t[c, 1]
+        f0 = fn[c] * n[c, 0] + ft * t[c, 0]
+        f1 = fn[c] * n[c, 1] + ft * t[c, 1]
         F[a, 0] += f0
         F[a, 1] += f1
         F[b, 0] -= f0
@@ -57,77 +64,68 @@ def _contact_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M):
 
 
 @njit(cache=True)
-def _fire(p, q, n, t, l, R, kn, kt, alpha, rot0, mu_, mo, active, tol, fscale, max_steps,
-          u, om):
-    """FIRE on the fluctuations; returns (steps, residual)."""
+def _fire(p, q, n, t, l, R, kn, kt, alpha, rot0, mass, rot_inertia, active, tol, r_mean,
+          max_steps, fire_params, u, om):
+    """FIRE (:mod:`granfem.packing.fire`) on the fluctuations, with the diagonal masses
+    ``mass`` and ``rot_inertia``; returns (steps, Section 4 residual)."""
     N = u.shape[0]
     F = np.zeros((N, 2))
     M = np.zeros(N)
+    fn = np.zeros(p.shape[0])
     v = np.zeros((N, 2))
     w = np.zeros(N)
-    dt = 0.1
-    dt_max = 1.0
-    a0 = 0.1
-    a = a0
-    npos = 0
+    state = np.zeros(1, dtype=FIRE_STATE)
+    state[0].dt = 0.1
+    state[0].alpha = fire_params.alpha_start
     res = np.inf
     for step in range(max_steps):
-        _contact_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M)
-        res = 0.0
-        for i in range(N):
-            if active[i]:
-                fr = math.sqrt(F[i, 0] ** 2 + F[i, 1] ** 2)
-                if fr > res:
-                    res = fr
-                if mo[i] > 0.0 and abs(M[i]) / R[i] > res:
-                    res = abs(M[i]) / R[i]
-        res /= fscale
+        _linear_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M, fn)
+        parts = residual_parts(F, M, fn)
+        ratios = section4_residual(parts[0], parts[1], parts[2], parts[3], r_mean)
+        res = max(ratios[0], ratios[1])
         if res <= tol:
             return step, res
         pw = 0.0
         for i in range(N):
             if active[i]:
                 pw += F[i, 0] * v[i, 0] + F[i, 1] * v[i, 1]
-                if mo[i] > 0.0:
+                if rot_inertia[i] > 0.0:
                     pw += M[i] * w[i]
-        if pw < 0.0:
+        dt_old = state[0].dt
+        action, a = fire_update(state, fire_params, pw)
+        if action == FireAction.STOP:  # from rest, with the shorter step
             for i in range(N):
                 v[i, 0] = 0.0
                 v[i, 1] = 0.0
                 w[i] = 0.0
-            dt = max(0.5 * dt, 1e-3)
-            a = a0
-            npos = 0
+            dt_old = state[0].dt
         # kick (mass-scaled), then FIRE mixing in the scaled velocity space
         vv = 0.0
         ff = 0.0
         for i in range(N):
             if active[i]:
-                v[i, 0] += F[i, 0] / mu_[i] * dt
-                v[i, 1] += F[i, 1] / mu_[i] * dt
-                vv += mu_[i] * (v[i, 0] ** 2 + v[i, 1] ** 2)
-                ff += (F[i, 0] ** 2 + F[i, 1] ** 2) / mu_[i]
-                if mo[i] > 0.0:
-                    w[i] += M[i] / mo[i] * dt
-                    vv += mo[i] * w[i] ** 2
-                    ff += M[i] ** 2 / mo[i]
-        if pw > 0.0:
-            sc = a * math.sqrt(vv / ff) if ff > 0.0 else 0.0
+                v[i, 0] += F[i, 0] / mass[i] * dt_old
+                v[i, 1] += F[i, 1] / mass[i] * dt_old
+                vv += mass[i] * (v[i, 0] ** 2 + v[i, 1] ** 2)
+                ff += (F[i, 0] ** 2 + F[i, 1] ** 2) / mass[i]
+                if rot_inertia[i] > 0.0:
+                    w[i] += M[i] / rot_inertia[i] * dt_old
+                    vv += rot_inertia[i] * w[i] ** 2
+                    ff += M[i] ** 2 / rot_inertia[i]
+        if action == FireAction.MIX:
+            sc = fire_mixing(a, vv, ff)
             for i in range(N):
                 if active[i]:
-                    v[i, 0] = (1 - a) * v[i, 0] + sc * F[i, 0] / mu_[i]
-                    v[i, 1] = (1 - a) * v[i, 1] + sc * F[i, 1] / mu_[i]
-                    if mo[i] > 0.0:
-                        w[i] = (1 - a) * w[i] + sc * M[i] / mo[i]
-            npos += 1
-            if npos > 5:
-                dt = min(1.1 * dt, dt_max)
-                a *= 0.99
+                    v[i, 0] = (1 - a) * v[i, 0] + sc * F[i, 0] / mass[i]
+                    v[i, 1] = (1 - a) * v[i, 1] + sc * F[i, 1] / mass[i]
+                    if rot_inertia[i] > 0.0:
+                        w[i] = (1 - a) * w[i] + sc * M[i] / rot_inertia[i]
+        dt = state[0].dt
         for i in range(N):
             if active[i]:
                 u[i, 0] += v[i, 0] * dt
                 u[i, 1] += v[i, 1] * dt
-                if mo[i] > 0.0:
+                if rot_inertia[i] > 0.0:
                     om[i] += w[i] * dt
     return max_steps, res
 
@@ -136,9 +134,10 @@ def relax_affine(packing: Packing, contacts_mask, kn, kt, alpha, tol=1e-8, max_s
     """Relax the fluctuations of the cemented network under the affine gradient ``alpha``.
 
     ``contacts_mask`` (M,) bool selects the contacts (e.g. ``filter_contacts(...).keep``);
-    particles without a selected contact stay at u = 0, omega = 0. ``tol``: the largest
-    resultant force (and moment / radius) on a particle over the mean contact force
-    ``kn |alpha| <|l|>``. Returns ``(u (N, 2), omega (N,), stress (2, 2))``: fluctuations
+    particles without a selected contact stay at u = 0, omega = 0. ``tol``: Section 4's
+    residual (:mod:`granfem.model.equilibrium`: the largest resultant force over the mean
+    |normal force| of the contacts, the largest moment over that times the mean radius of
+    the active particles), of the incremental forces. Returns ``(u (N, 2), omega (N,), stress (2, 2))``: fluctuations
     (mean of u over the active particles removed) and the stress increment (Eq. 2).
     Raises RuntimeError when ``max_steps`` do not reach ``tol``.
     """
@@ -154,24 +153,23 @@ def relax_affine(packing: Packing, contacts_mask, kn, kt, alpha, tol=1e-8, max_s
     active = np.zeros(N, dtype=bool)
     active[p] = True
     active[q] = True
-    # diagonal of the stiffness matrix as mass (Jacobi scaling): stable with dt <= 1
-    mu_ = np.zeros(N)
-    np.add.at(mu_, p, kn + kt)
-    np.add.at(mu_, q, kn + kt)
-    mo = np.zeros(N)
+    # twice the diagonal of the stiffness matrix as mass (Jacobi scaling): stable with dt <= 1
+    mass = np.zeros(N)
+    np.add.at(mass, p, kn + kt)
+    np.add.at(mass, q, kn + kt)
+    rot_inertia = np.zeros(N)
     if kt > 0:
-        np.add.at(mo, p, kt * R[p] ** 2)
-        np.add.at(mo, q, kt * R[q] ** 2)
-    mu_ *= 2.0
-    mo *= 2.0
-    mu_[~active] = 1.0
+        np.add.at(rot_inertia, p, kt * R[p] ** 2)
+        np.add.at(rot_inertia, q, kt * R[q] ** 2)
+    mass *= 2.0
+    rot_inertia *= 2.0
+    mass[~active] = 1.0
     rot0 = 0.5 * (alpha[1, 0] - alpha[0, 1])
-    fscale = kn * max(np.abs(alpha).max(), 1e-300) * d.mean()
     u = np.zeros((N, 2))
     om = np.zeros(N)
     steps, res = _fire(p, q, np.ascontiguousarray(n), np.ascontiguousarray(t), l, R, float(kn),
-                       float(kt), alpha, rot0, mu_, mo, active, float(tol), fscale,
-                       int(max_steps), u, om)
+                       float(kt), alpha, rot0, mass, rot_inertia, active, float(tol),
+                       float(R[active].mean()), int(max_steps), FIRE_PARAMS, u, om)
     if res > tol:
         raise RuntimeError(f"relax_affine: residual {res:.3e} > tol {tol:.1e} after {steps} steps")
     u[active] -= u[active].mean(axis=0)
@@ -180,7 +178,7 @@ def relax_affine(packing: Packing, contacts_mask, kn, kt, alpha, tol=1e-8, max_s
     return u, om, stress
 
 
-def contact_forces_linear(packing: Packing, contacts_mask, kn, kt, alpha, u, omega):
+def linear_contact_forces(packing: Packing, contacts_mask, kn, kt, alpha, u, omega):
     """Forces f (M_sel, 2) on p by q (Eq. 4) for the fluctuations (u, omega) under alpha."""
     mask = np.asarray(contacts_mask, dtype=bool)
     alpha = np.asarray(alpha, dtype=np.float64).reshape(2, 2)
@@ -200,6 +198,6 @@ def contact_forces_linear(packing: Packing, contacts_mask, kn, kt, alpha, u, ome
 def affine_stress(packing: Packing, contacts_mask, kn, kt, alpha, u, omega):
     """sigma_ij = (1/A) sum_c f_i l_j (Eq. 2) for the fluctuations (u, omega) under alpha."""
     mask = np.asarray(contacts_mask, dtype=bool)
-    f = contact_forces_linear(packing, mask, kn, kt, alpha, u, omega)
+    f = linear_contact_forces(packing, mask, kn, kt, alpha, u, omega)
     l = packing.branch()[mask]
     return np.einsum("ci,cj->ij", f, l) / (packing.box[0] * packing.box[1])

@@ -1,0 +1,94 @@
+"""Progress lines and atomic checkpoints of a generation (the DEM state and the search's)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from granfem.packing.dem import DEM
+
+
+class Progress:
+    """One status line at intervals (a rewritten line on a terminal)."""
+
+    def __init__(self, enabled=True, every=5.0, stream=None):
+        self.enabled = enabled
+        self.every = every
+        self.stream = stream or sys.stderr
+        self.t0 = time.time()
+        self.last = -np.inf
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def __call__(self, text, force=False):
+        if not self.enabled:
+            return
+        now = time.time()
+        if force or now - self.last >= self.every:
+            self.last = now
+            line = f"[generate {now - self.t0:7.1f}s] {text}"
+            if self.tty:
+                self.stream.write("\r" + line[:150].ljust(150))
+                if force:
+                    self.stream.write("\n")
+            else:
+                self.stream.write(line + "\n")
+            self.stream.flush()
+
+
+STATE_FIELDS = ("x", "v", "w", "box", "pi", "pj", "ut")
+
+
+def snapshot(dem: DEM) -> dict:
+    """Copies of the DEM's state arrays (positions, velocities, box, Verlet list, springs)."""
+    return {k: getattr(dem, k).copy() for k in STATE_FIELDS}
+
+
+def restore(dem: DEM, snap: dict):
+    """Put a :func:`snapshot` back; the Verlet list is rebuilt, the forces recomputed."""
+    for k in STATE_FIELDS:
+        setattr(dem, k, snap[k].copy())
+    dem._rebuild()  # the saved list may be older than the saved positions: rebuild it
+    dem.update_forces()
+
+
+def save_checkpoint(path: Path, params: dict, stage: str, dem: DEM, extra: dict):
+    """Atomic checkpoint (npz): the DEM state, the driver's saved states and its stage."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {f"dem_{k}": v for k, v in snapshot(dem).items()}
+    meta = {"params": params, "stage": stage, "steps": dem.steps, "info": {}}
+    for name, item in extra.items():
+        if isinstance(item, dict) and "snap" in item:
+            for k, v in item["snap"].items():
+                arrays[f"{name}_{k}"] = v
+            meta["info"][name] = {k: v for k, v in item.items() if k != "snap"}
+        else:
+            meta["info"][name] = item
+    arrays["meta_json"] = np.array(json.dumps(meta))
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def load_checkpoint(path: Path):
+    """(meta, snapshots by name) of a checkpoint written by :func:`save_checkpoint`."""
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays.pop("meta_json")))
+    snaps = {}
+    for key, v in arrays.items():
+        name, field = key.split("_", 1)
+        snaps.setdefault(name, {})[field] = v
+    return meta, snaps

@@ -1,0 +1,113 @@
+"""Periodic neighbour search of the DEM: wrapping, nearest image, cell lists.
+
+``neighbour_pairs`` lists the pairs (i < j) whose nearest-image distance is below
+r_i + r_j + a margin (the Verlet skin of :mod:`granfem.packing.dem`, or a contact tolerance of
+:mod:`granfem.packing.readers`); the numba helpers are shared with the force loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _wrap_one(x, i, box):
+    for a in range(2):
+        if x[i, a] < 0.0 or x[i, a] >= box[a]:
+            x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
+            if x[i, a] >= box[a]:
+                x[i, a] = 0.0
+
+
+@njit(cache=True)
+def _wrap(x, box):
+    for i in range(x.shape[0]):
+        _wrap_one(x, i, box)
+
+
+@njit(cache=True, inline="always")
+def _nearest_image(d, length):
+    """``d - length * rint(d / length)`` for |d| < 1.5 length (neighbours: |d| << length)."""
+    if d > 0.5 * length:
+        return d - length
+    if d < -0.5 * length:
+        return d + length
+    return d
+
+
+@njit(cache=True)
+def _cell_pairs(x, r, box, cutoff_extra, out_i, out_j, fill):
+    """Count (fill=False) or write (fill=True) the pairs with |l| < r_i + r_j + cutoff_extra."""
+    n = x.shape[0]
+    rmax = 0.0
+    for i in range(n):
+        if r[i] > rmax:
+            rmax = r[i]
+    cs = 2.0 * rmax + cutoff_extra
+    ncx = int(box[0] / cs)
+    ncy = int(box[1] / cs)
+    count = 0
+    if ncx < 3 or ncy < 3:
+        for i in range(n):
+            for j in range(i + 1, n):
+                dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+                dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
+                rc = r[i] + r[j] + cutoff_extra
+                if dx * dx + dy * dy < rc * rc:
+                    if fill:
+                        out_i[count] = i
+                        out_j[count] = j
+                    count += 1
+        return count
+    head = -np.ones(ncx * ncy, dtype=np.int64)
+    nxt = -np.ones(n, dtype=np.int64)
+    for i in range(n):
+        cx = int(x[i, 0] / box[0] * ncx) % ncx
+        cy = int(x[i, 1] / box[1] * ncy) % ncy
+        c = cx + ncx * cy
+        nxt[i] = head[c]
+        head[c] = i
+    offs = ((0, 0), (1, 0), (1, 1), (0, 1), (-1, 1))
+    for cy in range(ncy):
+        for cx in range(ncx):
+            c = cx + ncx * cy
+            for o in range(5):
+                ox, oy = offs[o]
+                c2 = (cx + ox) % ncx + ncx * ((cy + oy) % ncy)
+                i = head[c]
+                while i >= 0:
+                    j = head[c2] if o > 0 else nxt[i]
+                    while j >= 0:
+                        dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+                        dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
+                        rc = r[i] + r[j] + cutoff_extra
+                        if dx * dx + dy * dy < rc * rc:
+                            if fill:
+                                if i < j:
+                                    out_i[count] = i
+                                    out_j[count] = j
+                                else:
+                                    out_i[count] = j
+                                    out_j[count] = i
+                            count += 1
+                        j = nxt[j]
+                    i = nxt[i]
+    return count
+
+
+def neighbour_pairs(x, r, box, cutoff_extra):
+    """Pairs (i < j) whose nearest-image distance is below r_i + r_j + cutoff_extra, sorted."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    box = np.ascontiguousarray(box, dtype=np.float64)
+    dummy = np.empty(0, dtype=np.int64)
+    m = _cell_pairs(x, r, box, float(cutoff_extra), dummy, dummy, False)
+    pi = np.empty(m, dtype=np.int64)
+    pj = np.empty(m, dtype=np.int64)
+    _cell_pairs(x, r, box, float(cutoff_extra), pi, pj, True)
+    key = pi * len(r) + pj
+    order = np.argsort(key, kind="stable")
+    return pi[order], pj[order]
