@@ -129,3 +129,97 @@ def test_xyr_errors(tmp_path):
         read_xyr(path, box=(10, 10))
     with pytest.raises(InputError, match="extension"):
         read_any(tmp_path / "p.xyz")
+
+
+@pytest.mark.parametrize("count", ["0", "-5"])
+def test_lammps_zero_or_negative_atom_count(tmp_path, count):
+    x, r, box = square_lattice()
+    path = tmp_path / "bad.dump"
+    write_dump(path, x, r, box)
+    path.write_text(path.read_text().replace("NUMBER OF ATOMS\n36", f"NUMBER OF ATOMS\n{count}"))
+    with pytest.raises(InputError, match="positive atom count") as err:
+        read_lammps_dump(path)
+    assert err.value.field == "line 4"
+
+
+def test_lammps_binary_dump_is_refused(tmp_path):
+    path = tmp_path / "dump.bin.lammpstrj"
+    path.write_bytes(np.arange(64, dtype=np.int64).tobytes())
+    with pytest.raises(InputError, match="binary"):
+        read_any(path)
+    path.write_bytes(b"ITEM: TIMESTEP\n\xff\xfe\n")
+    with pytest.raises(InputError, match="UTF-8"):
+        read_lammps_dump(path)
+
+
+def write_local(path, pairs, force=None, step=100, box=(6.0, 6.0), lo=(-3.0, 2.0),
+                cols=("index", "c_cl[1]", "c_cl[2]")):
+    """A LAMMPS 'dump local' (compute property/local patom1 patom2, pair/local fx fy fz)."""
+    cols = list(cols) + (["c_pf[1]", "c_pf[2]", "c_pf[3]"] if force is not None else [])
+    with open(path, "w") as f:
+        f.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ENTRIES\n{len(pairs)}\n")
+        f.write("ITEM: BOX BOUNDS pp pp pp\n")
+        f.write(f"{lo[0]} {lo[0] + box[0]}\n{lo[1]} {lo[1] + box[1]}\n-0.5 0.5\n")
+        f.write("ITEM: ENTRIES " + " ".join(cols) + "\n")
+        for k, (a, b) in enumerate(pairs):
+            row = [str(k + 1), str(a), str(b)]
+            if force is not None:
+                row += [f"{force[k, 0]:.17g}", f"{force[k, 1]:.17g}", "0"]
+            f.write(" ".join(row) + "\n")
+
+
+def test_lammps_dump_local_contacts_as_lammps_saw_them(tmp_path):
+    """Contacts and forces from a dump local, by atom id, beside the per-atom dump: a square
+    lattice squeezed by 1e-3 (every neighbour pair overlaps), with one pair left out of the
+    local dump, one listed neighbour pair carrying no force (pair/local lists neighbours
+    that do not touch: dropped) and the forces kn * overlap along the branch."""
+    x, r, box = square_lattice()
+    rng = np.random.default_rng(2)
+    ids = rng.permutation(len(r)) + 10  # ids are not 1..N and not in order
+    atoms = tmp_path / "dump.atoms"
+    write_dump(atoms, x, r, box, ids=ids)
+    geo, shift, gap = detect_contacts(x, r, box, tol=0)
+    l = x[geo[:, 1]] + shift * box - x[geo[:, 0]]
+    n = l / np.linalg.norm(l, axis=1)[:, None]
+    force = (gap[:, None] * n)  # on p by q: kn * overlap, repulsive (gap < 0)
+    keep = np.ones(len(geo), bool)
+    keep[3] = False  # LAMMPS did not see this one
+    pairs = [(ids[p], ids[q]) for p, q in geo[keep]]
+    f = force[keep].copy()
+    pairs.append((ids[0], ids[7]))  # a neighbour pair without force
+    f = np.vstack([f, [0.0, 0.0]])
+    local = tmp_path / "dump.local"
+    write_local(local, pairs, f, box=box)
+    packing = read_any(atoms, contacts=local, contact_columns={
+        "id1": "c_cl[1]", "id2": "c_cl[2]", "fx": "c_pf[1]", "fy": "c_pf[2]"})
+    assert packing.n_contacts == len(geo) - 1
+    assert np.allclose(packing.extra["fn"], -gap[keep], rtol=1e-12)
+    assert np.allclose(packing.extra["ft"], 0.0, atol=1e-15)
+    cmp = packing.attrs["contact_comparison"]
+    assert cmp["given"] == len(geo) - 1 and cmp["detected"] == len(geo)
+    assert cmp["only_given"] == 0 and cmp["only_detected"] == 1
+    assert cmp["gap_range_only_detected"][1] < 0  # the missing one overlaps
+    # default columns: the first two after 'index' are the ids; all listed pairs are kept
+    write_local(local, pairs, None, box=box)
+    packing = read_lammps_dump(atoms, contacts=local)
+    assert packing.n_contacts == len(geo)  # the forceless neighbour pair is a contact now
+    assert packing.attrs["contact_comparison"]["only_given"] == 1
+    assert packing.attrs["contact_comparison"]["gap_range_only_given"][0] > 0
+
+
+def test_lammps_dump_local_errors(tmp_path):
+    x, r, box = square_lattice()
+    atoms = tmp_path / "dump.atoms"
+    write_dump(atoms, x, r, box)
+    local = tmp_path / "dump.local"
+    write_local(local, [(1, 2), (1, 99)], box=box)
+    with pytest.raises(InputError, match="atom ids of the per-atom dump"):
+        read_lammps_dump(atoms, contacts=local)
+    write_local(local, [(1, 2)], box=box, step=7)
+    with pytest.raises(InputError, match="timestep"):
+        read_lammps_dump(atoms, contacts=local)
+    write_local(local, [(1, 2)], box=box)
+    with pytest.raises(InputError, match="column 'c_x'"):
+        read_lammps_dump(atoms, contacts=local, contact_columns={"id1": "c_x", "id2": "c_cl[2]"})
+    with pytest.raises(InputError, match="both fx and fy"):
+        read_lammps_dump(atoms, contacts=local, contact_columns={"fx": "c_cl[1]"})

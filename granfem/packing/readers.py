@@ -7,6 +7,10 @@ of the pair; ``tol = 0`` keeps overlapping or exactly touching pairs only). Othe
 positions with finite precision, so touching disks may show a tiny gap: a small positive
 ``tol`` (default 1e-6) keeps them.
 
+A LAMMPS ``dump local`` of contacts beside the per-atom dump gives the contacts as LAMMPS saw
+them instead (``read_lammps_dump(path, contacts=local_path)``, :func:`read_lammps_local`),
+with a report of how they differ from the detected ones (:func:`compare_contacts`).
+
 ``read_any(path, **opts)`` dispatches on the extension: ``.h5``/``.hdf5``/``.npz`` (granfem's
 own format), ``.dump``/``.lammpstrj``/``.lammps`` (LAMMPS), ``.txt``/``.dat``/``.csv``/``.xyr``
 (plain text, which needs ``box=(Lx, Ly)`` unless the file has a ``# box Lx Ly`` line).
@@ -69,18 +73,26 @@ _ALIASES = {"id": ("id",), "x": ("x", "xu", "xs"), "y": ("y", "yu", "ys"),
             "radius": ("radius", "diameter")}
 
 
-def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1) -> Packing:
-    """Read one frame (default: the last) of a LAMMPS ``dump custom`` file.
-
-    Needs the columns ``id``, ``x``/``xu``/``xs``, ``y``/``yu``/``ys`` and ``radius`` (or
-    ``diameter``), in any order; the periodic box comes from ``ITEM: BOX BOUNDS`` (the x and
-    y lines; the box must be periodic, ``pp``, in x and y when the flags are given).
-    Particles are sorted by id.
-    """
-    path = Path(path)
+def _text_lines(path: Path, what: str) -> list[str]:
+    """The lines of a text dump; a binary file (LAMMPS ``dump ... binary`` or anything not
+    UTF-8) is an InputError, not a traceback."""
     if not path.is_file():
-        raise InputError(path, "file", "an existing LAMMPS dump file")
-    lines = path.read_text().splitlines()
+        raise InputError(path, "file", f"an existing {what}")
+    data = path.read_bytes()
+    if b"\0" in data[:4096]:
+        raise InputError(path, "file", f"a text {what} (this one is binary: write it with "
+                         "'dump custom' / 'dump local' without the binary option)")
+    try:
+        return data.decode("utf-8").splitlines()
+    except UnicodeDecodeError as exc:
+        raise InputError(path, "file", f"a text {what} (not UTF-8 at byte {exc.start})") from None
+
+
+def _dump_frame(path: Path, frame: int, count_item: str, rows_item: str, what: str):
+    """One frame of a LAMMPS text dump: (start line, count, lo (2,), hi (2,), column names,
+    rows); ``count_item`` 'NUMBER OF ATOMS' or 'NUMBER OF ENTRIES', ``rows_item`` 'ATOMS' or
+    'ENTRIES'."""
+    lines = _text_lines(path, what)
     frames = [i for i, s in enumerate(lines) if s.startswith("ITEM: TIMESTEP")]
     if not frames:
         raise InputError(path, "line 1", "a LAMMPS dump starting with 'ITEM: TIMESTEP'")
@@ -98,12 +110,16 @@ def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1) -> Packing:
                 return k
         raise InputError(path, f"line {start + 1}+", f"an '{prefix}' section in the frame")
 
-    k = find("ITEM: NUMBER OF ATOMS")
+    k = find(f"ITEM: {count_item}")
     try:
         n = int(block[k + 1].split()[0])
     except (IndexError, ValueError):
         raise InputError(path, f"line {start + k + 2}",
-                         "an integer atom count after 'ITEM: NUMBER OF ATOMS'") from None
+                         f"an integer count after 'ITEM: {count_item}'") from None
+    if n <= 0 and count_item == "NUMBER OF ATOMS":
+        raise InputError(path, f"line {start + k + 2}", f"a positive atom count, got {n}")
+    if n < 0:
+        raise InputError(path, f"line {start + k + 2}", f"a count >= 0, got {n}")
     k = find("ITEM: BOX BOUNDS")
     flags = block[k].split()[3:]
     if flags and any(f in ("xy", "xz", "yz") for f in flags):
@@ -115,63 +131,194 @@ def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1) -> Packing:
     hi = np.zeros(2)
     for a in range(2):
         try:
-            vals = [float(v) for v in block[k + 1 + a].split()[:2]]
-            lo[a], hi[a] = vals
+            lo[a], hi[a] = [float(v) for v in block[k + 1 + a].split()[:2]]
         except (IndexError, ValueError):
             raise InputError(path, f"line {start + k + 2 + a}",
                              "two numbers 'lo hi' of the box bounds") from None
-    box = hi - lo
-    if np.any(box <= 0):
+    if np.any(hi - lo <= 0):
         raise InputError(path, f"line {start + k + 2}", f"box bounds with hi > lo, got {lo}, {hi}")
-    k = find("ITEM: ATOMS")
+    k = find(f"ITEM: {rows_item}")
     cols = block[k].split()[2:]
+    rows = block[k + 1:k + 1 + n]
+    if len(rows) < n:
+        raise InputError(path, f"line {start + k + 2 + len(rows)}",
+                         f"{n} lines as announced, found {len(rows)}")
+    return start + k + 2, block, lo, hi, cols, rows
+
+
+def _table(path, first_line, cols, rows, use):
+    """The columns ``use`` (indices) of ``rows`` as floats, with the line of any bad row."""
+    data = np.empty((len(rows), len(use)))
+    for i, row in enumerate(rows):
+        parts = row.split()
+        if len(parts) < len(cols):
+            raise InputError(path, f"line {first_line + i}",
+                             f"{len(cols)} columns ({' '.join(cols)}), got {len(parts)}")
+        try:
+            data[i] = [float(parts[c]) for c in use]
+        except ValueError:
+            raise InputError(path, f"line {first_line + i}",
+                             f"numbers in columns {cols}, got '{row.strip()}'") from None
+    return data
+
+
+def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1, contacts=None, contact_columns=None
+                     ) -> Packing:
+    """Read one frame (default: the last) of a LAMMPS ``dump custom`` file.
+
+    Needs the columns ``id``, ``x``/``xu``/``xs``, ``y``/``yu``/``ys`` and ``radius`` (or
+    ``diameter``), in any order; the periodic box comes from ``ITEM: BOX BOUNDS`` (the x and
+    y lines; the box must be periodic, ``pp``, in x and y when the flags are given).
+    Particles are sorted by id. Contacts are detected from the overlap, or, with
+    ``contacts`` (a ``dump local`` file of the same timestep), taken as LAMMPS saw them
+    (:func:`read_lammps_local`).
+    """
+    path = Path(path)
+    first, block, lo, hi, cols, rows = _dump_frame(path, frame, "NUMBER OF ATOMS", "ATOMS",
+                                                   "LAMMPS dump file")
+    box = hi - lo
     idx = {}
     for key, names in _ALIASES.items():
         found = [c for c in names if c in cols]
         if not found:
-            raise InputError(path, f"line {start + k + 1}",
+            raise InputError(path, f"line {first - 1}",
                              f"a column {' or '.join(names)} in 'ITEM: ATOMS' (has {cols})")
         idx[key] = (found[0], cols.index(found[0]))
-    rows = block[k + 1:k + 1 + n]
-    if len(rows) < n:
-        raise InputError(path, f"line {start + k + 2 + len(rows)}",
-                         f"{n} atom lines as announced, found {len(rows)}")
-    data = np.empty((n, 4))
-    order = [idx["id"][1], idx["x"][1], idx["y"][1], idx["radius"][1]]
-    for i, row in enumerate(rows):
-        parts = row.split()
-        if len(parts) < len(cols):
-            raise InputError(path, f"line {start + k + 2 + i}",
-                             f"{len(cols)} columns ({' '.join(cols)}), got {len(parts)}")
-        try:
-            data[i] = [float(parts[c]) for c in order]
-        except ValueError:
-            raise InputError(path, f"line {start + k + 2 + i}",
-                             f"numbers in columns {cols}, got '{row.strip()}'") from None
+    data = _table(path, first, cols, rows,
+                  [idx["id"][1], idx["x"][1], idx["y"][1], idx["radius"][1]])
     ids = data[:, 0]
-    if len(np.unique(ids)) != n:
+    if len(np.unique(ids)) != len(ids):
         raise InputError(path, "id", "unique atom ids")
     data = data[np.argsort(ids)]
     x = data[:, 1:3].copy()
-    if idx["x"][0] == "xs":
-        x[:, 0] *= box[0]
-    else:
-        x[:, 0] -= lo[0]
-    if idx["y"][0] == "ys":
-        x[:, 1] *= box[1]
-    else:
-        x[:, 1] -= lo[1]
+    for a, key in enumerate(("x", "y")):
+        if idx[key][0].endswith("s"):
+            x[:, a] *= box[a]
+        else:
+            x[:, a] -= lo[a]
     r = data[:, 3] * (0.5 if idx["radius"][0] == "diameter" else 1.0)
     if np.any(r <= 0):
         i = int(np.argmax(r <= 0))
         raise InputError(path, idx["radius"][0], f"positive values, atom id {int(data[i, 0])} "
                          f"has {data[i, 3]}")
+    timestep = block[1].strip() if len(block) > 1 else ""
     attrs = {"source_format": "lammps dump custom", "contact_tol": tol,
-             "lammps_timestep": block[1].strip() if len(block) > 1 else ""}
+             "lammps_timestep": timestep}
     if np.any(box < 4 * r.max()):
         raise InputError(path, "ITEM: BOX BOUNDS", f"box lengths of at least two largest "
                          f"diameters ({4 * r.max():.6g}), got {box.tolist()}")
-    return _packing_from_xyr(path, x, r, box, tol, attrs)
+    if contacts is None:
+        return _packing_from_xyr(path, x, r, box, tol, attrs)
+    return read_lammps_local(contacts, x, r, box, data[:, 0].astype(np.int64), attrs,
+                             timestep=timestep, tol=tol, columns=contact_columns)
+
+
+def _local_columns(path, header_line, cols, columns):
+    """Indices of the atom ids (and of the force, when named) in a ``dump local`` header."""
+    names = [c for c in cols if c != "index"]
+    columns = dict(columns or {})
+    unknown = set(columns) - {"id1", "id2", "fx", "fy"}
+    if unknown:
+        raise InputError(path, "contact_columns", f"keys among id1, id2, fx, fy, got "
+                         f"{sorted(unknown)}")
+    if "id1" not in columns and len(names) >= 2:
+        columns.setdefault("id1", names[0])
+        columns.setdefault("id2", names[1])
+    if ("fx" in columns) != ("fy" in columns):
+        raise InputError(path, "contact_columns", "both fx and fy, or neither")
+    out = {}
+    for key, name in columns.items():
+        if name not in cols:
+            raise InputError(path, f"line {header_line}", f"a column {name!r} ({key}) in "
+                             f"'ITEM: ENTRIES' (has {cols})")
+        out[key] = cols.index(name)
+    if "id1" not in out or "id2" not in out:
+        raise InputError(path, f"line {header_line}", "two atom id columns in 'ITEM: ENTRIES'")
+    return out
+
+
+def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAULT_TOL,
+                      columns=None, frame=-1) -> Packing:
+    """Contacts from a LAMMPS ``dump local`` (e.g. ``compute property/local patom1 patom2
+    cutoff radius`` beside ``compute pair/local fx fy``), for the atoms (x, r, ids) of the
+    per-atom dump of the same timestep (:func:`read_lammps_dump` with ``contacts=``).
+
+    ``columns``: ``{"id1": ..., "id2": ..., "fx": ..., "fy": ...}`` header names (default:
+    the first two columns after ``index`` are the ids, no force). Every listed pair is a
+    contact as LAMMPS saw it, except that with a force only the pairs that carry one are
+    kept (``pair/local`` also lists neighbours within the largest radius sum that do not
+    touch). The force is the one on atom id1 by atom id2; it is stored as ``fn`` (repulsive
+    positive) and ``ft``. ``attrs['contact_comparison']`` says how these contacts differ
+    from the ones detected from the overlap within ``tol``.
+    """
+    path = Path(path)
+    first, block, _, _, cols, rows = _dump_frame(path, frame, "NUMBER OF ENTRIES", "ENTRIES",
+                                                 "LAMMPS dump local file")
+    use = _local_columns(path, first - 1, cols, columns)
+    local_step = block[1].strip() if len(block) > 1 else ""
+    if timestep is not None and local_step != timestep:
+        raise InputError(path, "ITEM: TIMESTEP", f"the per-atom dump's timestep {timestep}, "
+                         f"got {local_step}")
+    keys = ["id1", "id2"] + (["fx", "fy"] if "fx" in use else [])
+    data = _table(path, first, cols, rows, [use[k] for k in keys])
+    pair_ids = data[:, :2].astype(np.int64)
+    pos = np.searchsorted(ids, pair_ids)
+    pos[pos >= len(ids)] = 0
+    missing = ids[pos] != pair_ids
+    if missing.any():
+        i = int(np.flatnonzero(missing.any(axis=1))[0])
+        raise InputError(path, f"line {first + i}", f"atom ids of the per-atom dump, got "
+                         f"{pair_ids[i].tolist()} ({int(missing.any(axis=1).sum())} such rows)")
+    force = data[:, 2:4] if "fx" in use else None
+    if force is not None:  # pair/local lists the neighbours: the contacts carry a force
+        loaded = np.hypot(force[:, 0], force[:, 1]) > 0
+        pos, force = pos[loaded], force[loaded]
+    p, q = pos[:, 0], pos[:, 1]
+    d = x[q] - x[p]
+    shift = -np.rint(d / box).astype(np.int64)
+    l = d + shift * box
+    extra = {}
+    if force is not None:
+        n = l / np.linalg.norm(l, axis=1)[:, None]
+        extra = {"fn": -np.einsum("ca,ca->c", force, n),
+                 "ft": force[:, 1] * n[:, 0] - force[:, 0] * n[:, 1]}
+    attrs = dict(attrs or {}, source_format="lammps dump custom + dump local",
+                 contacts_file=str(path))
+    attrs["contact_comparison"] = compare_contacts(np.column_stack([p, q]), x, r, box, tol)
+    packing = Packing(np.asarray(box, float), x, r, np.column_stack([p, q]), shift,
+                      extra=extra, attrs=attrs, source=str(path))
+    return packing.validate()
+
+
+def compare_contacts(contacts, x, r, box, tol=DEFAULT_TOL) -> dict:
+    """How a given contact list differs from the one detected from the overlap within
+    ``tol`` (:func:`detect_contacts`): counts in both, in one only, and the extreme gaps of
+    the pairs found in one list only (gap = |l| - (r_p + r_q), negative: overlap)."""
+    geo, _, _ = detect_contacts(x, r, box, tol)
+    n = len(r)
+
+    def keys(c):
+        c = np.sort(np.asarray(c, dtype=np.int64).reshape(-1, 2), axis=1)
+        return c[:, 0] * n + c[:, 1]
+
+    given, found = keys(contacts), keys(geo)
+    only_given = np.setdiff1d(given, found)
+    only_found = np.setdiff1d(found, given)
+
+    def gaps(k):
+        if not len(k):
+            return []
+        p, q = k // n, k % n
+        d = x[q] - x[p]
+        d -= box * np.rint(d / box)
+        g = np.linalg.norm(d, axis=1) - r[p] - r[q]
+        return [float(g.min()), float(g.max())]
+
+    return {"given": int(len(given)), "detected": int(len(found)),
+            "common": int(len(np.intersect1d(given, found))),
+            "only_given": int(len(only_given)), "only_detected": int(len(only_found)),
+            "gap_range_only_given": gaps(only_given), "gap_range_only_detected": gaps(only_found),
+            "tol": float(tol)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -257,7 +404,8 @@ def read_any(path, **opts) -> Packing:
     if ext in (".h5", ".hdf5", ".npz"):
         return read_packing(path)
     if ext in (".dump", ".lammpstrj", ".lammps") or path.name.startswith("dump."):
-        return read_lammps_dump(path, **{k: v for k, v in opts.items() if k in ("tol", "frame")})
+        keys = ("tol", "frame", "contacts", "contact_columns")
+        return read_lammps_dump(path, **{k: v for k, v in opts.items() if k in keys})
     if ext in (".txt", ".dat", ".csv", ".xyr"):
         return read_xyr(path, **{k: v for k, v in opts.items() if k in ("tol", "box")})
     raise InputError(path, "file", "an extension among .h5 .hdf5 .npz (granfem), .dump "
