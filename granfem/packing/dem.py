@@ -299,6 +299,14 @@ class DEM:
         self.dt0 = self.dt_frac * math.sqrt(self.m.min() / self.kn)
         self.dt = self.dt0
 
+    def set_friction(self, mu: float, kt: float):
+        """Friction and tangential stiffness from now on; the tangential springs restart from
+        zero (a stage of the protocol with other contact properties)."""
+        self.mu, self.kt = float(mu), float(kt)
+        self.ut[:] = 0.0
+        self.ft[:] = 0.0
+        self.update_forces()
+
     def update_forces(self, update_ut=False):
         """Recompute forces at the current state (no tangential increment by default)."""
         return _forces(self.x, self.v, self.w, self.r, self.m, self.box, self.edot, self.pi,

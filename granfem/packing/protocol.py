@@ -53,10 +53,7 @@ def make_dem(p, x, r, box) -> DEM:
 def set_friction(dem: DEM, mu: float, kt: float):
     """Friction of the next stage; the tangential springs start from zero when it changes."""
     if (dem.mu, dem.kt) != (mu, kt):
-        dem.mu, dem.kt = float(mu), float(kt)
-        dem.ut[:] = 0.0
-        dem.ft[:] = 0.0
-        dem.update_forces()
+        dem.set_friction(mu, kt)
 
 
 def _compress_stage(dem: DEM, p, progress, label, edot, alpha, eta_end=None, p_end=None):

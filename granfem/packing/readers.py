@@ -227,11 +227,16 @@ def _local_columns(path, header_line, cols, columns):
     if ("fx" in columns) != ("fy" in columns):
         raise InputError(path, "contact_columns", "both fx and fy, or neither")
     out = {}
-    for key, name in columns.items():
-        if name not in cols:
-            raise InputError(path, f"line {header_line}", f"a column {name!r} ({key}) in "
-                             f"'ITEM: ENTRIES' (has {cols})")
-        out[key] = cols.index(name)
+    for key, names in columns.items():
+        names = [names] if isinstance(names, str) else list(names)
+        if not names or (key in ("id1", "id2") and len(names) != 1):
+            raise InputError(path, "contact_columns", f"{key}: one column name"
+                             + (" or a list of them (summed)" if key[0] == "f" else ""))
+        for name in names:
+            if name not in cols:
+                raise InputError(path, f"line {header_line}", f"a column {name!r} ({key}) in "
+                                 f"'ITEM: ENTRIES' (has {cols})")
+        out[key] = [cols.index(name) for name in names]
     if "id1" not in out or "id2" not in out:
         raise InputError(path, f"line {header_line}", "two atom id columns in 'ITEM: ENTRIES'")
     return out
@@ -244,7 +249,10 @@ def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAU
     per-atom dump of the same timestep (:func:`read_lammps_dump` with ``contacts=``).
 
     ``columns``: ``{"id1": ..., "id2": ..., "fx": ..., "fy": ...}`` header names (default:
-    the first two columns after ``index`` are the ids, no force). Every listed pair is a
+    the first two columns after ``index`` are the ids, no force); a force component may be a
+    list of columns, summed: LAMMPS's granular pair styles put the normal force in
+    ``pair/local fx fy`` and the tangential one in ``p1 p2``, so ``{"fx": ["c_pf[1]",
+    "c_pf[3]"], "fy": ["c_pf[2]", "c_pf[4]"]}`` for ``pair/local fx fy p1 p2``. Every listed pair is a
     contact as LAMMPS saw it, except that with a force only the pairs that carry one are
     kept (``pair/local`` also lists neighbours within the largest radius sum that do not
     touch). The force is the one on atom id1 by atom id2; it is stored as ``fn`` (repulsive
@@ -259,8 +267,12 @@ def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAU
     if timestep is not None and local_step != timestep:
         raise InputError(path, "ITEM: TIMESTEP", f"the per-atom dump's timestep {timestep}, "
                          f"got {local_step}")
-    keys = ["id1", "id2"] + (["fx", "fy"] if "fx" in use else [])
-    data = _table(path, first, cols, rows, [use[k] for k in keys])
+    order = use["id1"] + use["id2"] + (use["fx"] + use["fy"] if "fx" in use else [])
+    data = _table(path, first, cols, rows, order)
+    if "fx" in use:  # each force component is the sum of its columns
+        nx = len(use["fx"])
+        data = np.column_stack([data[:, :2], data[:, 2:2 + nx].sum(axis=1),
+                                data[:, 2 + nx:].sum(axis=1)])
     pair_ids = data[:, :2].astype(np.int64)
     pos = np.searchsorted(ids, pair_ids)
     pos[pos >= len(ids)] = 0
