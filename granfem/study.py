@@ -51,11 +51,8 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
     """The scene's packing: read (any supported format) or generated (rank 0, cached)."""
     pk = scene["packing"]
     if pk["generate"] is not None:
-        path = None
-        if comm.Get_rank() == 0:
-            from granfem.packing.generate import generate_cached
-            path = str(generate_cached(pk["generate"], pk["cache_dir"]))
-        path = comm.bcast(path, root=0)
+        from granfem.packing.generate import generate_cached  # every rank: LAMMPS runs on all
+        path = str(generate_cached(pk["generate"], pk["cache_dir"], comm=comm))
         packing = read_packing(path)
     else:
         packing = read_any(pk["file"], tol=pk["contact_tol"], box=pk["box"] or None)

@@ -8,7 +8,9 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$here/.venv"
 petsc_dir=/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
 debs=(python3-petsc4py python3-petsc4py-real python3-mpi4py python3-scipy
-      python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib)
+      python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib
+      python3-lammps liblammps0 liblammps-dev)  # LAMMPS: the generator's engine = "lammps"
+                                               # (-dev brings the liblammps.so it loads)
 
 missing=()
 for p in "${debs[@]}"; do
@@ -38,5 +40,5 @@ if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
     "$venv/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"
     touch "$stamp"
 fi
-"$venv/bin/python" -c "import petsc4py, mpi4py, meshio, h5py, granfem" \
+"$venv/bin/python" -c "import petsc4py, mpi4py, meshio, h5py, lammps, granfem" \
     || { echo "install.sh: the environment in $venv is broken; remove it and run again" >&2; exit 1; }

@@ -99,20 +99,21 @@ def generator_versions() -> dict:
             "llvmlite": llvmlite.__version__, "numpy": np.__version__}
 
 
-def generate(params: dict | None = None, *, progress=True, checkpoint=None) -> Packing:
+def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm=None) -> Packing:
     """Generate a packing; ``params`` as in :data:`granfem.packing.params.DEFAULTS` (or
     ``{'preset': 'G353', ...}``).
 
     ``checkpoint``: a path for periodic atomic checkpoints; when the file exists and was
     written for the same parameters, the run resumes from it. It is removed at the end.
-    ``engine = "lammps"`` runs the same protocol in LAMMPS (:mod:`granfem.packing.lammps`).
+    ``engine = "lammps"`` runs the same protocol in LAMMPS (:mod:`granfem.packing.lammps`)
+    on the ranks of ``comm`` (default MPI.COMM_WORLD), every one of which calls this.
     """
     p = resolve_params(params)
     prog = progress if callable(progress) else Progress(enabled=bool(progress))
     if p["engine"] == "lammps":
         from granfem.packing.lammps import generate_lammps
 
-        return generate_lammps(p, progress=prog)
+        return generate_lammps(p, progress=prog, comm=comm)
     t0 = time.time()
     dem, search, stage = None, None, "start"
     if checkpoint is not None and Path(checkpoint).exists():
