@@ -14,7 +14,7 @@ from granfem.packing.io import read_packing
 from granfem.packing.protocol import generator_versions
 
 INPUTS = Path(__file__).resolve().parents[1] / "inputs"
-PAPER = {"G353": 3.53, "G408": 4.08, "G429": 4.29}
+PAPER = {"G353": 3.53, "G408": 4.08, "G408f": 4.08, "G429": 4.29}
 
 
 def core(k=5):

@@ -11,8 +11,8 @@ from granfem.packing.generate import generate, packing_statistics  # noqa: E402
 from granfem.packing.io import read_packing, write_packing  # noqa: E402
 
 
-@pytest.mark.parametrize("preset, gamma, mu", [("G429", 4.29, 0.0), ("G353", 3.53, 0.2)])
-def test_lammps_engine_small_packing(preset, gamma, mu, comm, shared_tmp):
+@pytest.mark.parametrize("preset, gamma", [("G429", 4.29), ("G353", 3.53)])
+def test_lammps_engine_small_packing(preset, gamma, comm, shared_tmp):
     packing = generate({"preset": preset, "n": 300, "seed": 3, "engine": "lammps"},
                        progress=False, comm=comm)
     a = packing.attrs
@@ -20,7 +20,7 @@ def test_lammps_engine_small_packing(preset, gamma, mu, comm, shared_tmp):
     assert a["stat_residual"] <= 1e-6  # Section 4, from the forces LAMMPS wrote
     assert abs(a["stat_pressure"] / a["params"]["pressure"] - 1) <= a["params"]["p_tol"]
     assert abs(a["stat_coordination"] - gamma) <= 0.15  # 300 disks: a wide band
-    fn, ft = packing.extra["fn"], packing.extra["ft"]
+    fn, ft, mu = packing.extra["fn"], packing.extra["ft"], a["params"]["mu"]
     assert np.all(fn > 0) and np.all(np.abs(ft) <= (mu * (1 + 1e-9) + 1e-12) * fn)
     # LAMMPS's contact list (dump local, cutoff radius) is the overlap's, pair for pair
     cmp = a["contact_comparison"]

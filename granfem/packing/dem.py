@@ -26,6 +26,7 @@ from numba import njit
 
 from granfem.model.equilibrium import residual, residual_parts, section4_residual
 from granfem.packing.dem_forces import _forces
+from granfem.packing.dem_parallel import blocks, forces_blocked, kick_fire_blocked, move_blocked
 from granfem.packing.fire import FireAction, FireParams, fire_mixing, fire_state, fire_update
 from granfem.packing.neighbours import _wrap, _wrap_one, neighbour_pairs
 
@@ -193,22 +194,34 @@ def _static(F, T, fn_out, r_mean, sig, servo_mode, p_target, stop_ratio, stop_p_
 def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
          kn, kt, mu, zeta, dt_arr, nsteps, damp_mode, alpha, servo_mode, p_target, servo_gain,
          edot_max, edot, fire, fire_params, F, T, fn_out, ft_out, sig, check_every, stop_ratio,
-         stop_p_tol, stop_p_min, r_mean):
-    """Advance up to ``nsteps``; returns (steps done, :class:`Stop` reason as an int).
+         stop_p_tol, stop_p_min, r_mean, work):
+    """Advance up to ``nsteps``; returns (steps done, :class:`Stop` reason).
 
     ``fire`` (FIRE mode) is :mod:`granfem.packing.fire`'s state, updated in place.
-    Convergence, tested every ``check_every`` steps: :func:`_static`.
+    Convergence, tested every ``check_every`` steps: :func:`_static`. ``work``: the blocks
+    and scratch of the threaded kernels (:mod:`granfem.packing.dem_parallel`), or empty
+    arrays for the serial ones.
     """
+    pair_blocks, particle_blocks, Fp, Tp, sp, s1, s3 = work
+    threaded = pair_blocks.shape[0] > 2
     dt = dt_arr[0]
     cutoff = 2.0 * rmax + skin
     rotations = kt > 0.0
     for step in range(nsteps):
         _servo_rate(servo_mode, sig, p_target, servo_gain, edot_max, edot)
-        dmax = _move(x, v, disp, box, edot, dt)
-        _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, True,
-                F, T, fn_out, ft_out, sig)
+        if threaded:
+            dmax = move_blocked(x, v, disp, box, edot, dt, particle_blocks, s1)
+            forces_blocked(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, True,
+                           F, T, fn_out, ft_out, sig, pair_blocks, Fp, Tp, sp)
+        else:
+            dmax = _move(x, v, disp, box, edot, dt)
+            _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, True,
+                    F, T, fn_out, ft_out, sig)
         if damp_mode == Damping.LOCAL:
             _kick_local(v, w, m, inertia, F, T, alpha, dt)
+        elif damp_mode == Damping.FIRE and threaded:
+            dt = kick_fire_blocked(v, w, r, m, inertia, F, T, dt, rotations, fire, fire_params,
+                                   particle_blocks, s3)
         elif damp_mode == Damping.FIRE:
             dt = _kick_fire(v, w, r, m, inertia, F, T, dt, rotations, fire, fire_params)
         else:
@@ -241,7 +254,7 @@ class DEM:
     """
 
     def __init__(self, x, r, box, *, kn=1.0, kt=0.5, mu=0.5, density=1.0, dt_frac=0.15,
-                 skin=None, normal_damping=0.0, v=None, w=None):
+                 skin=None, normal_damping=0.0, v=None, w=None, threads=1):
         self.r = np.ascontiguousarray(r, dtype=np.float64)
         self.box = np.array(box, dtype=np.float64)
         self.x = np.array(x, dtype=np.float64)
@@ -264,6 +277,7 @@ class DEM:
         self.sig = np.zeros((2, 2))
         self.steps = 0
         self.rebuilds = 0
+        self.threads = int(threads)
         self.pi = np.empty(0, dtype=np.int64)
         self.pj = np.empty(0, dtype=np.int64)
         self.ut = np.empty(0)
@@ -288,6 +302,17 @@ class DEM:
         self.disp = np.zeros((n, 2))
         self.box_build = self.box.copy()
         self.rebuilds += 1
+        self._work = self._thread_work()
+
+    def _thread_work(self):
+        """Blocks and scratch of the threaded kernels (``threads > 1``), else empty ones."""
+        nb = self.threads
+        if nb <= 1:
+            e1, e2, e3 = np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0, 0))
+            return (np.zeros(2, np.int64), np.zeros(2, np.int64), e3, e2, e2, e1, e2)
+        n = len(self.r)
+        return (blocks(len(self.pi), nb), blocks(n, nb), np.zeros((nb, n, 2)),
+                np.zeros((nb, n)), np.zeros((nb, 5)), np.zeros(nb), np.zeros((nb, 3)))
 
     def set_masses(self, uniform: bool, density: float = 1.0):
         """Real masses (density pi r^2) or all equal to the mean (mass scaling for relaxation:
@@ -362,7 +387,7 @@ class DEM:
                              nsteps - done, int(mode), alpha, int(smode), p_target, servo_gain,
                              edot_max, self.edot, fire, fire_params, self.F, self.T, self.fn,
                              self.ft, self.sig, check_every, stop_ratio, stop_p_tol, stop_p_min,
-                             r_mean)
+                             r_mean, self._work)
             done += k
             self.steps += k
             if reason == Stop.REBUILD:

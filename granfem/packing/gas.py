@@ -9,9 +9,19 @@ import numpy as np
 from numba import njit
 
 
-def radii(n, psd="lognormal", mean_diameter=1.0, cv=0.25, seed=0):
+def radii(n, psd="lognormal", mean_diameter=1.0, cv=0.25, seed=0, d_max=0.0):
     """N radii: ``psd`` 'lognormal' or 'uniform' diameters with mean ``mean_diameter`` and
-    std/mean ``cv`` (cv = 0: all equal)."""
+    std/mean ``cv`` (cv = 0: all equal). ``d_max`` > 0 (lognormal): the tail is cut, the
+    diameters above ``d_max`` x the mean redrawn, then all rescaled to the mean (the std/mean
+    is then a little below ``cv``)."""
+    if psd == "lognormal" and d_max > 0:
+        rng = np.random.default_rng(seed)
+        s = math.sqrt(math.log1p(cv * cv))
+        d = rng.lognormal(-0.5 * s * s, s, n)
+        while np.any(d > d_max):
+            big = d > d_max
+            d[big] = rng.lognormal(-0.5 * s * s, s, int(big.sum()))
+        return 0.5 * mean_diameter * d / d.mean()
     if psd == "uniform":
         half = math.sqrt(3.0) * cv * mean_diameter
         rng = np.random.default_rng(seed)
@@ -76,7 +86,7 @@ def _rsa(r, L, seed):
 def initial_gas(p: dict):
     """(x, r, box) of the dilute gas: RSA at packing fraction eta0 (larger disks placed first),
     disks then numbered along rows of the box."""
-    r = radii(p["n"], p["psd"], p["mean_diameter"], p["cv"], p["seed"])
+    r = radii(p["n"], p["psd"], p["mean_diameter"], p["cv"], p["seed"], p["d_max"])
     order = np.argsort(-r, kind="stable")
     L = math.sqrt(np.pi * np.sum(r ** 2) / p["eta0"])
     x_sorted, placed = _rsa(np.ascontiguousarray(r[order]), L, p["seed"])

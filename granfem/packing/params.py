@@ -16,6 +16,10 @@ Protocol keys (units: mean diameter 1, kn 1, density 1):
     friction, tangential stiffness (kt / kn), strain rate and local damping of the final
     compression to ``pressure``; ``mu`` and ``kt_ratio`` also hold in the relaxation to
     static equilibrium (``protocol = "frictionless"``: mu = kt = 0).
+``threads``
+    threads of the numba DEM's step (:mod:`granfem.packing.dem_parallel`; 1: the serial
+    kernels). The physics is the same; the order of the force sums, hence the chaotic
+    trajectory, depends on it, so a packing is reproduced bit for bit with the same value.
 """
 
 from __future__ import annotations
@@ -31,24 +35,29 @@ PSDS = ("lognormal", "uniform")
 PROTOCOLS = ("frictionless", "frictional")
 ENGINES = ("numba", "lammps")
 
-# The paper's assemblies. G353: friction mu = 0.2 during a fast compression (calibrated on
-# 2,000-disk runs); G408, G429: frictionless compressions to two pressures.
+# The paper's assemblies (Section 4), calibrated on 2,000-disk runs over three seeds
+# (docs/packings.md). G353: friction mu = 0.5 during a fast compression to its pressure (the
+# paper's Gamma, rattlers and filtered fraction; eta of the disks with contacts 0.76, of all
+# disks 0.80). G408, G429: frictionless compressions to two pressures. G408f: G408's Gamma
+# with friction (mu = 0.1) during the compression, a frictional history at the same Gamma.
 PRESETS = {
-    "G353": {"protocol": "frictional", "pressure": 3e-4, "mu": 0.2, "kt_ratio": 0.5,
-             "edot": 1e-3},
+    "G353": {"protocol": "frictional", "pressure": 5e-3, "mu": 0.5, "kt_ratio": 0.5,
+             "edot": 2e-3, "compress_check_steps": 20, "p_tol": 0.02},
     "G408": {"protocol": "frictionless", "pressure": 3e-4, "mu": 0.0, "kt_ratio": 0.0,
              "edot": 2e-4},
+    "G408f": {"protocol": "frictional", "pressure": 6.5e-3, "mu": 0.1, "kt_ratio": 0.5,
+              "edot": 2e-3, "compress_check_steps": 20, "p_tol": 0.02},
     "G429": {"protocol": "frictionless", "pressure": 3.6e-3, "mu": 0.0, "kt_ratio": 0.0,
              "edot": 2e-4},
 }
 
 DEFAULTS = {
-    "n": 2000, "psd": "lognormal", "cv": 0.25, "mean_diameter": 1.0, "seed": 1,
+    "n": 2000, "psd": "lognormal", "cv": 0.25, "d_max": 0.0, "mean_diameter": 1.0, "seed": 1,
     "protocol": "frictionless", "engine": "numba", "stages": [],
     "pressure": 1e-4, "mu": 0.0, "kt_ratio": 0.0, "kn": 1.0, "edot": 1e-3, "eta0": 0.4,
     "alpha": 0.7, "compress_check_steps": 500, "tol": 1e-6, "p_tol": 0.05, "dt_frac": 0.15,
     "fire_dt_max": 3.0, "max_relax_steps": 400000, "max_iterations": 40, "coarse_tol": 1e-3,
-    "jam_check_steps": 10000, "jam_overshoot": 3.0, "jam_bump": 0.01,
+    "jam_check_steps": 10000, "jam_overshoot": 3.0, "jam_bump": 0.01, "threads": 1,
 }
 
 # (lower bound, lower inclusive, upper bound, upper inclusive) of every number
@@ -56,6 +65,7 @@ _RANGES = {
     "n": (3, True, math.inf, False),
     "seed": (0, True, 2 ** 32 - 1, True),
     "cv": (0.0, True, 0.5, False),
+    "d_max": (0.0, True, math.inf, False),
     "mean_diameter": (0.0, False, math.inf, False),
     "pressure": (0.0, False, math.inf, False),
     "mu": (0.0, True, math.inf, False),
@@ -75,9 +85,10 @@ _RANGES = {
     "jam_check_steps": (1, True, math.inf, False),
     "jam_overshoot": (1.0, True, math.inf, False),
     "jam_bump": (0.0, True, 0.1, True),
+    "threads": (1, True, 256, True),
 }
 _INTEGERS = {"n", "seed", "compress_check_steps", "max_relax_steps", "max_iterations",
-             "jam_check_steps"}
+             "jam_check_steps", "threads"}
 _STAGE_KEYS = {"mu", "edot", "eta", "pressure", "kt_ratio", "alpha"}
 
 

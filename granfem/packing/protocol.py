@@ -46,8 +46,11 @@ from granfem.packing.statistics import packing_statistics
 
 def make_dem(p, x, r, box) -> DEM:
     kn = p["kn"]
+    threads = int(p.get("threads", 1))
+    if threads > 1:
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     return DEM(x, r, box, kn=kn, kt=p["kt_ratio"] * kn, mu=p["mu"], dt_frac=p["dt_frac"],
-               skin=0.25 * p["mean_diameter"])
+               skin=0.25 * p["mean_diameter"], threads=threads)
 
 
 def set_friction(dem: DEM, mu: float, kt: float):
