@@ -1,14 +1,18 @@
 #!/usr/bin/env python
 """Benchmark: cost of one FIRE step of the DEM (granfem.packing.dem) against an older version
-of the same module, in one run (not a test).
+of the same module, at several thread counts, and against LAMMPS, in one run (not a test).
 
-    .venv/bin/python scripts/bench_dem_step.py --packing inputs/packing_G408_N50000.h5 \
-        --ref 2e3baf9 [--steps 1000] [--repeat 3]
+    .venv/bin/python scripts/bench_dem_step.py --packing inputs/packing_G353_N50000.h5 \
+        [--ref 2e3baf9] [--threads 1 2] [--lammps] [--steps 1000] [--repeat 3]
+    mpiexec -n 2 .venv/bin/python scripts/bench_dem_step.py --lammps-only ...
 
 The packing is compressed affinely by 0.2 % in packing fraction (so that it relaxes) and
 advanced by FIRE with uniform masses at dt_max = 3 dt0, as in the generator's relaxations,
-alternately with the working tree's module and with ``granfem/packing/dem.py`` as of the git
-revision ``--ref`` (loaded from ``git show``). Prints milliseconds per step for both.
+alternately with the working tree's module at each ``--threads`` count (NUMBA_NUM_THREADS
+must allow the largest), with ``granfem/packing/dem.py`` as of the git revision ``--ref``
+(loaded from ``git show``; serial), and with LAMMPS (``--lammps``: the generator's LAMMPS
+engine, gran/hooke/history, nve/sphere with viscous damping, on the ranks of the run).
+Prints milliseconds per step for each, best of ``--repeat``.
 """
 
 from __future__ import annotations
@@ -51,32 +55,75 @@ def relaxing_system(module, packing, frac):
     return dem
 
 
+def lammps_system(packing, frac):
+    from mpi4py import MPI
+
+    from granfem.packing.lammps import LammpsDEM
+
+    p = packing.attrs["params"]
+    dem = LammpsDEM(packing.x, packing.r, packing.box, kn=p["kn"], kt=p["kt_ratio"] * p["kn"],
+                    mu=p["mu"], dt_frac=p["dt_frac"], skin=0.25 * p["mean_diameter"],
+                    comm=MPI.COMM_WORLD)
+    scale_to(dem, dem.packing_fraction() * (1.0 + frac))
+    dem.set_masses(uniform=True)
+    return dem
+
+
+def step_time(dem, steps, lammps=False):
+    """Seconds per step of a relaxation (no convergence test inside the timed steps)."""
+    t, s0 = time.perf_counter(), dem.steps
+    if lammps:
+        dem.run(steps, damping="fire")  # viscous damping, one LAMMPS run
+    else:
+        dem.run(steps, damping="fire", fire_dt_max=3.0 * dem.dt0, check_every=50,
+                stop_ratio=0.0)
+    return (time.perf_counter() - t) / (dem.steps - s0)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--packing", default=str(ROOT / "inputs/packing_G408_N50000.h5"))
-    ap.add_argument("--ref", default="2e3baf9", help="git revision of the reference dem.py")
+    ap.add_argument("--packing", default=str(ROOT / "inputs/packing_G353_N50000.h5"))
+    ap.add_argument("--ref", help="git revision of a reference dem.py (serial)")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1])
+    ap.add_argument("--lammps", action="store_true", help="also LAMMPS, on this run's ranks")
+    ap.add_argument("--lammps-only", action="store_true")
     ap.add_argument("--frac", type=float, default=2e-3)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
     packing = read_packing(a.packing)
-    systems = {"now": relaxing_system(dem_now, packing, a.frac),
-               a.ref: relaxing_system(module_at(a.ref), packing, a.frac)}
-    for dem in systems.values():  # compile
-        dem.run(100, damping="fire", fire_dt_max=3.0 * dem.dt0, check_every=50, stop_ratio=0.0)
+    systems = {}
+    if not a.lammps_only:
+        for th in a.threads:
+            dem = relaxing_system(dem_now, packing, a.frac)
+            dem.threads = th
+            dem._rebuild()
+            systems[f"now, {th} thread{'s' if th > 1 else ''}"] = dem
+        if a.ref:
+            systems[a.ref] = relaxing_system(module_at(a.ref), packing, a.frac)
+    if a.lammps or a.lammps_only:
+        from mpi4py import MPI
+
+        systems[f"LAMMPS, {MPI.COMM_WORLD.Get_size()} rank(s)"] = lammps_system(packing, a.frac)
+    for name, dem in systems.items():  # compile, warm up
+        step_time(dem, 100, lammps=name.startswith("LAMMPS"))
     best = {name: np.inf for name in systems}
     for _ in range(a.repeat):
         for name, dem in systems.items():
-            t, s0 = time.perf_counter(), dem.steps
-            dem.run(a.steps, damping="fire", fire_dt_max=3.0 * dem.dt0, check_every=50,
-                    stop_ratio=0.0)
-            best[name] = min(best[name], (time.perf_counter() - t) / (dem.steps - s0))
-    print(f"{Path(a.packing).name}: {packing.n_particles} disks, {len(systems['now'].pi)} "
-          f"neighbour pairs, FIRE, best of {a.repeat} x {a.steps} steps")
-    for name, t in best.items():
-        print(f"  dem.py {name:>8}: {1e3 * t:.2f} ms/step")
-    print(f"  ratio {a.ref} / now: {best[a.ref] / best['now']:.2f}")
+            best[name] = min(best[name], step_time(dem, a.steps, name.startswith("LAMMPS")))
+    rank0 = True
+    if a.lammps or a.lammps_only:
+        from mpi4py import MPI
+
+        rank0 = MPI.COMM_WORLD.Get_rank() == 0
+    if rank0:
+        print(f"{Path(a.packing).name}: {packing.n_particles} disks, mu = "
+              f"{packing.attrs['params']['mu']}, relaxation steps, best of {a.repeat} x "
+              f"{a.steps} steps")
+        first = next(iter(best.values()))
+        for name, t in best.items():
+            print(f"  {name:>22}: {1e3 * t:.2f} ms/step  ({first / t:.2f}x the first)")
     return 0
 
 
