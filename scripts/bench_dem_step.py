@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granfem.packing import dem as dem_now  # noqa: E402
-from granfem.packing.search import scale_to  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
+from granfem.packing.search import scale_to  # noqa: E402
 
 
 def module_at(revision: str):

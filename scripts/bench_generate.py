@@ -25,7 +25,8 @@ from granfem.packing.io import write_packing  # noqa: E402
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, nargs="+", default=[2000, 8000, 20000, 50000])
     ap.add_argument("--presets", nargs="+", default=["G353", "G408", "G429"])
     ap.add_argument("--seed", type=int, default=1)

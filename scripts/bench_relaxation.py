@@ -28,9 +28,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granfem.packing.dem import DEM  # noqa: E402
+from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.params import DEFAULTS  # noqa: E402
 from granfem.packing.search import scale_to  # noqa: E402
-from granfem.packing.io import read_packing  # noqa: E402
 
 
 def relax(packing, frac, gain, target, tol, budget, chunk=1000):

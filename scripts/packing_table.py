@@ -20,10 +20,10 @@ from pathlib import Path
 from granfem.packing.io import read_packing
 from granfem.packing.plotting import plot_contact_distribution
 from granfem.packing.statistics import packing_statistics
-from granfem.packing.io import read_packing
 
 PAPER = {"G353": "Γ 3.53, η 0.756, rattlers 8 %, filtering removed 1.5 %",
          "G408": "Γ 4.08, η 0.829, rattlers 2 %, filtering removed 0.3 %",
+         "G408f": "Γ 4.08, η 0.829, rattlers 2 %, filtering removed 0.3 % (frictionless)",
          "G429": "Γ 4.29 (η, rattlers not given)"}
 
 
@@ -50,7 +50,7 @@ def main(argv=None):
               f"{s['filter_removed_percent']:.2f} % | {s['pressure']:.2e} | "
               f"{s['fabric_anisotropy']:.3f} | {s['residual_force']:.1e} / "
               f"{s['residual_moment']:.1e} | {s['sliding_contacts']} | "
-              + (f"{t:.0f} s" if t is not None else "") + f" | {PAPER.get(name[:4], '')} |")
+              + (f"{t:.0f} s" if t is not None else "") + f" | {PAPER.get(name, '')} |")
         if a.plots:
             plot_contact_distribution(p, Path(a.plots) / f"E_theta_{Path(f).stem}.png",
                                       title=f"{Path(f).stem}: Γ = {s['coordination']:.2f}")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from granfem.packing.dem import DEM
-from granfem.packing.neighbours import neighbour_pairs
 from granfem.packing.gas import initial_gas
+from granfem.packing.neighbours import neighbour_pairs
 from granfem.packing.params import resolve_params
 
 

@@ -6,10 +6,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from granfem.packing.filtering import filter_contacts
 from granfem.model.equilibrium import residual
-from granfem.packing.generate import (contact_distribution, generate, generate_cached,
-                                      packing_statistics, params_key, stored_contact_forces)
+from granfem.packing.filtering import filter_contacts
+from granfem.packing.generate import (
+    contact_distribution,
+    generate,
+    generate_cached,
+    packing_statistics,
+    params_key,
+    stored_contact_forces,
+)
 from granfem.packing.io import read_packing
 from granfem.packing.protocol import generator_versions
 

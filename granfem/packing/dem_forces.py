@@ -6,12 +6,14 @@ branch vector l = x_j - x_i (nearest periodic image), n = l / |l|, t = (-n_2, n_
 
 * overlap ``delta = r_i + r_j - |l|``; in contact when ``delta > 0``;
 * normal force (repulsive, on i along -n): ``fn = kn * delta - c_n * v_n`` clipped at 0, with
-  ``v_n`` the normal separation rate and ``c_n = 2 zeta sqrt(kn m_eff)`` (``zeta = normal_damping``);
+  ``v_n`` the normal separation rate and ``c_n = 2 zeta sqrt(kn m_eff)``
+  (``zeta = normal_damping``);
 * tangential spring: ``ut += [(v_j - v_i + edot * l) . t - (r_i w_i + r_j w_j)] dt`` (the rate of
   the paper's Eq. 3 relative displacement), ``ft = kt * ut``, with the Coulomb limit
   ``|ft| <= mu * fn`` enforced by sliding (``ut`` reset to ``+- mu fn / kt``);
 * force on i: ``f = -fn n + ft t`` (on j: ``-f``); moment on i: ``r_i ft``, on j: ``r_j ft``;
-* stress (Eq. 2, tensile positive): ``sigma_ab = (1/A) sum_c f_a l_b``; pressure ``P = -tr(sigma)/2``.
+* stress (Eq. 2, tensile positive): ``sigma_ab = (1/A) sum_c f_a l_b``; pressure
+  ``P = -tr(sigma)/2``.
 """
 
 from __future__ import annotations

@@ -46,7 +46,8 @@ def degree(n_particles: int, contacts: np.ndarray, keep: np.ndarray) -> np.ndarr
 
 
 def filter_contacts(n_particles: int, contacts: np.ndarray, enabled: bool = True) -> FilterResult:
-    """Apply the Section 4 criteria to a contact list; with ``enabled=False`` only count rattlers."""
+    """Apply the Section 4 criteria to a contact list; with ``enabled=False`` only count
+    rattlers."""
     contacts = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     keep = np.ones(len(contacts), dtype=bool)
     rattlers = int(np.sum(degree(n_particles, contacts, keep) == 0))

@@ -21,13 +21,21 @@ from pathlib import Path
 from granfem.packing.cache import generate_cached, params_key
 from granfem.packing.gas import initial_gas, lognormal_radii, radii
 from granfem.packing.io import read_packing, write_packing
-from granfem.packing.params import (DEFAULTS, PRESETS, PROTOCOL_VERSION, GenerationParamError,
-                                    resolve_params)
+from granfem.packing.params import (
+    DEFAULTS,
+    PRESETS,
+    PROTOCOL_VERSION,
+    GenerationParamError,
+    resolve_params,
+)
 from granfem.packing.plotting import plot_contact_distribution
 from granfem.packing.protocol import generate, make_dem, to_packing
 from granfem.packing.search import affine_pressure_slope, relax, scale_to
-from granfem.packing.statistics import (contact_distribution, packing_statistics,
-                                        stored_contact_forces)
+from granfem.packing.statistics import (
+    contact_distribution,
+    packing_statistics,
+    stored_contact_forces,
+)
 
 __all__ = ["DEFAULTS", "PRESETS", "PROTOCOL_VERSION", "GenerationParamError",
            "affine_pressure_slope", "contact_distribution", "generate", "generate_cached",

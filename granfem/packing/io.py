@@ -73,7 +73,8 @@ class Packing:
         r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
         contacts = _int_array(src, "contacts", self.contacts, (None, 2))
         m = len(contacts)
-        shift = _int_array(src, "shift", self.shift, (m,), shape_text="(M, 2) with M = len(contacts)",
+        shift = _int_array(src, "shift", self.shift, (m,),
+                           shape_text="(M, 2) with M = len(contacts)",
                            ncols=2)
         if np.any(box <= 0):
             raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
@@ -163,7 +164,8 @@ def _check_duplicates(src, contacts, shift):
         dup_key = key[first[np.argmax(counts > 1)]]
         where = np.flatnonzero(np.all(key == dup_key, axis=1))
         raise InputError(src, "contacts", f"each contact once, but contacts {where.tolist()} "
-                         f"are all the pair {dup_key[:2].tolist()} with image {dup_key[2:].tolist()}")
+                         f"are all the pair {dup_key[:2].tolist()} with image "
+                         f"{dup_key[2:].tolist()}")
 
 
 def read_packing(path) -> Packing:

@@ -255,7 +255,8 @@ class LammpsDEM:
         if servo == "pressure":
             raise NotImplementedError("the LAMMPS engine has no pressure servo")
         cmd = self.lmp.command
-        gamma = (alpha if damping == "local" else RELAX_DAMPING) * math.sqrt(self.kn * self.m.mean())
+        gamma = ((alpha if damping == "local" else RELAX_DAMPING)
+                 * math.sqrt(self.kn * self.m.mean()))
         if damping != "none":
             cmd(f"fix damp all viscous {gamma!r}")
         if servo == "rate":

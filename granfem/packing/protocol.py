@@ -149,7 +149,8 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm
     elapsed = time.time() - t0
     packing = to_packing(dem, p, elapsed=elapsed, history=search.history)
     prog(f"done in {elapsed:.1f}s, {dem.steps} steps: N {p['n']} Gamma "
-         f"{packing.attrs['stat_coordination']:.3f} eta {packing.attrs['stat_packing_fraction']:.4f} P "
+         f"{packing.attrs['stat_coordination']:.3f} eta "
+         f"{packing.attrs['stat_packing_fraction']:.4f} P "
          f"{packing.attrs['stat_pressure']:.3e} residual {packing.attrs['stat_residual']:.1e}",
          force=True)
     if checkpoint is not None and Path(checkpoint).exists():

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from granfem.errors import InputError
-from granfem.packing.neighbours import neighbour_pairs
 from granfem.packing.io import Packing, read_packing
+from granfem.packing.neighbours import neighbour_pairs
 
 DEFAULT_TOL = 1e-6
 
@@ -252,9 +252,9 @@ def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAU
     the first two columns after ``index`` are the ids, no force); a force component may be a
     list of columns, summed: LAMMPS's granular pair styles put the normal force in
     ``pair/local fx fy`` and the tangential one in ``p1 p2``, so ``{"fx": ["c_pf[1]",
-    "c_pf[3]"], "fy": ["c_pf[2]", "c_pf[4]"]}`` for ``pair/local fx fy p1 p2``. Every listed pair is a
-    contact as LAMMPS saw it, except that with a force only the pairs that carry one are
-    kept (``pair/local`` also lists neighbours within the largest radius sum that do not
+    "c_pf[3]"], "fy": ["c_pf[2]", "c_pf[4]"]}`` for ``pair/local fx fy p1 p2``. Every listed
+    pair is a contact as LAMMPS saw it, except that with a force only the pairs that carry
+    one are kept (``pair/local`` also lists neighbours within the largest radius sum that do not
     touch). The force is the one on atom id1 by atom id2; it is stored as ``fn`` (repulsive
     positive) and ``ft``. ``attrs['contact_comparison']`` says how these contacts differ
     from the ones detected from the overlap within ``tol``.
@@ -359,7 +359,8 @@ def read_xyr(path, box=None, tol=DEFAULT_TOL) -> Packing:
                 try:
                     file_box = (float(parts[1]), float(parts[2]))
                 except (IndexError, ValueError):
-                    raise InputError(path, f"line {lineno}", "'# box Lx Ly' with two numbers") from None
+                    raise InputError(path, f"line {lineno}",
+                                     "'# box Lx Ly' with two numbers") from None
             continue
         parts = s.replace(",", " ").split()
         if cols is None and not rows and not _is_number(parts[0]):

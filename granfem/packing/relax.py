@@ -22,8 +22,6 @@ sigma_ij = (1/A) sum_c f_i l_j with A = Lx Ly; the pre-stress of the DEM forces 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -137,7 +135,8 @@ def relax_affine(packing: Packing, contacts_mask, kn, kt, alpha, tol=1e-8, max_s
     particles without a selected contact stay at u = 0, omega = 0. ``tol``: Section 4's
     residual (:mod:`granfem.model.equilibrium`: the largest resultant force over the mean
     |normal force| of the contacts, the largest moment over that times the mean radius of
-    the active particles), of the incremental forces. Returns ``(u (N, 2), omega (N,), stress (2, 2))``: fluctuations
+    the active particles), of the incremental forces. Returns
+    ``(u (N, 2), omega (N,), stress (2, 2))``: fluctuations
     (mean of u over the active particles removed) and the stress increment (Eq. 2).
     Raises RuntimeError when ``max_steps`` do not reach ``tol``.
     """
