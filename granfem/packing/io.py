@@ -73,7 +73,8 @@ class Packing:
         r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
         contacts = _int_array(src, "contacts", self.contacts, (None, 2))
         m = len(contacts)
-        shift = _int_array(src, "shift", self.shift, (m,), shape_text="(M, 2) with M = len(contacts)",
+        shift = _int_array(src, "shift", self.shift, (m,),
+                           shape_text="(M, 2) with M = len(contacts)",
                            ncols=2)
         if np.any(box <= 0):
             raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")

@@ -24,7 +24,6 @@ import numpy as np
 
 from granfem.errors import InputError
 from granfem.packing.io import Packing, read_packing
-from granfem.packing.neighbours import neighbour_pairs
 
 DEFAULT_TOL = 1e-6
 
@@ -38,7 +37,7 @@ def detect_contacts(x, r, box, tol=DEFAULT_TOL):
     ``gap <= tol * (r_p + r_q) / 2``. The box must exceed 2 (max diameter + tolerance) on
     each axis so that a pair touches through one image only.
     """
-    from granfem.packing.dem import neighbour_pairs  # numba: loaded only for these formats
+    from granfem.packing.neighbours import neighbour_pairs  # numba: only for these formats
 
     x = np.asarray(x, dtype=np.float64)
     r = np.asarray(r, dtype=np.float64)

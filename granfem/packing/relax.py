@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from granfem.model.equilibrium import residual_parts, section4_residual
+from granfem.packing.equilibrium_kernels import residual_parts, section4_residual
 from granfem.packing.fire import FIRE_STATE, FireAction, FireParams, fire_mixing, fire_update
 from granfem.packing.io import Packing
 
