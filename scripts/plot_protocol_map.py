@@ -64,7 +64,7 @@ def plot(groups, png):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colors = [plt.cm.tab20(i) for i in range(20)]
     for k, (label, recs) in enumerate(groups.items()):
         ok = [r for r in recs if "error" not in r]
         if not ok:
