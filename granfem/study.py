@@ -56,8 +56,11 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
     if pk["generate"] is not None:
         from granfem.packing.generate import generate_cached
 
-        path = agreed(comm, lambda: str(generate_cached(pk["generate"], pk["cache_dir"])),
-                      root=0)
+        if pk["generate"].get("engine") == "lammps":  # collective: LAMMPS runs on every rank
+            path = str(generate_cached(pk["generate"], pk["cache_dir"], comm=comm))
+        else:
+            path = agreed(comm, lambda: str(generate_cached(pk["generate"], pk["cache_dir"])),
+                          root=0)
         packing = agreed(comm, read_packing, path)
     else:
         packing = agreed(comm, read_any, pk["file"], tol=pk["contact_tol"],
