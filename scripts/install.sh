@@ -8,7 +8,9 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$here/.venv"
 petsc_dir=/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
 debs=(python3-petsc4py python3-petsc4py-real python3-mpi4py python3-scipy
-      python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib)
+      python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib
+      python3-lammps liblammps0 liblammps-dev)  # LAMMPS: the generator's engine = "lammps"
+                                               # (-dev brings the liblammps.so it loads)
 
 missing=()
 for p in "${debs[@]}"; do
@@ -34,9 +36,13 @@ if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
     # --no-deps on granfem keeps pip away from Debian's numpy/petsc4py (a numpy 2
     # would break petsc4py's ABI); the pure-Python extras come from PyPI.
     "$venv/bin/pip" install -q --disable-pip-version-check \
-        "meshio==5.3.5" "h5py>=3.8" "pytest>=7" "numba==0.68.1" "numpy==$("$venv/bin/python" -c 'import numpy; print(numpy.__version__)')"
+        "meshio==5.3.5" "h5py>=3.8" "pytest>=7" "numba==0.68.1" "ruff==0.17.7" \
+        "numpy==$("$venv/bin/python" -c 'import numpy; print(numpy.__version__)')"
+    # ruff into the venv itself, even where a user-wide copy exists (CI has none)
+    [ -x "$venv/bin/ruff" ] || "$venv/bin/pip" install -q --disable-pip-version-check \
+        --ignore-installed "ruff==0.17.7"
     "$venv/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"
     touch "$stamp"
 fi
-"$venv/bin/python" -c "import petsc4py, mpi4py, meshio, h5py, granfem" \
+"$venv/bin/python" -c "import petsc4py, mpi4py, meshio, h5py, lammps, granfem" \
     || { echo "install.sh: the environment in $venv is broken; remove it and run again" >&2; exit 1; }

@@ -99,13 +99,16 @@ def test_diluted_lattices_against_the_dense_null_space(seed, keep):
 
 
 def test_shipped_loose_packing_at_kt_zero():
-    """G353 (2,000 disks, Gamma 3.53 < 4) at k_t = 0: 418 floppy modes, Maxwell's count (no
-    self-stress), the dense null space's (tests/test_extremes.py); rigid with rotations."""
+    """G353 (2,000 disks, Gamma 3.53 < 4) at k_t = 0: the count is the dense null space's
+    and Maxwell's (no self-stress; 418 floppy modes on the file of issue 11, 423 on the
+    regenerated one); rigid with rotations."""
     network = build_network(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"))
     bars = rigidity.count(network, rotations=False)
-    assert bars.floppy_modes == 418 == bars.maxwell_floppy_modes and bars.self_stresses == 0
+    assert bars.floppy_modes == dense_floppy_modes(network, 0.0)
+    assert bars.floppy_modes == bars.maxwell_floppy_modes > 400 and bars.self_stresses == 0
     pins = rigidity.count(network, rotations=True)
-    assert pins.floppy_modes == 0 and pins.self_stresses == 2 * 3146 - (3 * 1783 - 2)
+    assert pins.floppy_modes == 0
+    assert pins.self_stresses == 2 * network.n_contacts - (3 * network.n_nodes - 2)
 
 
 @pytest.mark.parametrize("name, bars, pins", [("G408", 2, 2), ("G429", 0, 0)])

@@ -1,19 +1,27 @@
 """Tiling a periodic packing k_x x k_y times: the same material in a bigger box.
 
 Its exact moduli, mean-field moduli and statistics are those of the original (tested), so
-tiling is a fair way to scale N in benchmarks."""
+tiling is a fair way to scale N in benchmarks. The tiled packing is valid by construction
+when the original is (tested: it passes ``Packing.validate``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from granfem.errors import InputError
 from granfem.packing.io import Packing
+
+MAX_DOFS = 2**31 - 1  # PETSc's IntType here is 32-bit: three DOFs per particle must fit
 
 
 def tile(packing: Packing, kx: int, ky: int | None = None) -> Packing:
     """Copy (i, j) of particle p is particle (i * ky + j) * N + p, shifted by (i Lx, j Ly)."""
     ky = kx if ky is None else ky
     n, box = packing.n_particles, packing.box
+    if kx < 1 or ky < 1 or 3 * n * kx * ky > MAX_DOFS:
+        raise InputError(packing.source, "packing.tile", f"copies kx, ky >= 1 with at most "
+                         f"{MAX_DOFS // 3:,} particles in all (PETSc's 32-bit indices), got "
+                         f"{kx} x {ky} copies of {n:,} particles")
     new_box = box * np.array([kx, ky])
     i, j = np.meshgrid(np.arange(kx), np.arange(ky), indexing="ij")
     i, j = i.ravel(), j.ravel()
@@ -37,5 +45,7 @@ def tile(packing: Packing, kx: int, ky: int | None = None) -> Packing:
         elif value.shape[:1] == (n,):
             extra[name] = np.tile(value, (kx * ky,) + (1,) * (value.ndim - 1))
     attrs = {**packing.attrs, "tiled": [kx, ky]}
-    return Packing(box=new_box, x=x, r=r, contacts=contacts, shift=shift, extra=extra,
-                   attrs=attrs, source=f"{packing.source} tiled {kx}x{ky}").validate()
+    # valid by construction from a valid packing: not validated again (seconds at 10^6)
+    return Packing(box=new_box, x=x, r=r, contacts=contacts.astype(np.int64),
+                   shift=shift.astype(np.int64), extra=extra, attrs=attrs,
+                   source=f"{packing.source} tiled {kx}x{ky}")

@@ -10,6 +10,10 @@ as the load b = -sum_c T^cT K^c U^{alpha,c} of Eqs. 16-17 (the sign makes K u = 
 equilibrium condition: the generalised force on the nodes is b - K u). The matrix K here
 is the full, singular one (its null space holds the two rigid translations); the global
 solver pins a particle on a copy, and the sub-assembly method extracts submatrices of it.
+
+This module and the two solvers are granfem's PETSc boundary: outside them a fluctuation
+field is a numpy array of the DOFs this rank owns (``layout.dof_start:dof_end``), and the
+scatters that fetch the other ranks' DOFs stay inside :class:`GlobalSystem`.
 """
 
 from __future__ import annotations
@@ -21,8 +25,11 @@ import scipy.sparse as sp
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from granfem.model.element import (affine_relative_displacement, element_matrices,
-                                   kinematic_matrix, spring_stiffness)
+from granfem.model.element import (
+    affine_relative_displacement,
+    kinematic_matrix,
+    spring_stiffness,
+)
 from granfem.model.network import Network
 
 
@@ -71,11 +78,38 @@ class Layout:
         vec.set(0.0)
         return vec
 
-    def sum_rows(self, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """Owned part of a vector given as (global row, value) pairs, duplicates summed."""
-        mine = (rows >= self.dof_start) & (rows < self.dof_end)
-        return np.bincount(rows[mine] - self.dof_start, weights=values[mine],
-                           minlength=self.n_local_dofs)
+    def wrap(self, field: np.ndarray) -> PETSc.Vec:
+        """A distributed Vec sharing the memory of an owned-DOF array (destroy it after)."""
+        field = np.ascontiguousarray(field, dtype=PETSc.ScalarType)
+        if field.shape != (self.n_local_dofs,):
+            raise ValueError(f"a field of this rank's {self.n_local_dofs} DOFs, got shape "
+                             f"{field.shape}")
+        return PETSc.Vec().createWithArray(field, size=(self.n_local_dofs, self.n_dofs),
+                                           comm=self.comm)
+
+
+
+def _aij_with_arrays(local: sp.csr_matrix, lay: Layout, comm) -> PETSc.Mat:
+    """A distributed AIJ matrix over this rank's rows ``local`` (sorted CSR, global columns),
+    handed over without copies: split into the diagonal block (owned columns, local
+    numbering) and the off-diagonal part (global numbering), as PETSc stores it."""
+    index = PETSc.IntType
+    sizes = ((lay.n_local_dofs, lay.n_dofs),) * 2
+    if comm.Get_size() == 1:
+        csr = (local.indptr.astype(index), local.indices.astype(index), local.data)
+    else:
+        own = (local.indices >= lay.dof_start) & (local.indices < lay.dof_end)
+        row = np.repeat(np.arange(local.shape[0]), np.diff(local.indptr))
+
+        def part(mask, shift):
+            ptr = np.zeros(local.shape[0] + 1, dtype=index)
+            np.cumsum(np.bincount(row[mask], minlength=local.shape[0]), out=ptr[1:])
+            return ptr, (local.indices[mask] - shift).astype(index), local.data[mask]
+
+        csr = (part(own, lay.dof_start), part(~own, 0))
+    mat = PETSc.Mat().createAIJWithArrays(size=sizes, csr=csr, comm=comm)
+    mat.assemble()
+    return mat
 
 
 class GlobalSystem:
@@ -94,6 +128,11 @@ class GlobalSystem:
         self.arm = network.arms(law.lever_arm)
         self._b_touching = self.kinematics(self.touching)
         self._b_owned = self._b_touching[np.searchsorted(self.touching, self.owned)]
+        self._touching_dofs = self.contact_dofs(self.touching)
+        rows = self._touching_dofs.ravel()
+        self._load_mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
+        self._load_rows = rows[self._load_mine] - lay.dof_start
+        self._loads = {}
         self._matrix = None
         self._ghosts = None
 
@@ -101,8 +140,7 @@ class GlobalSystem:
     def matrix(self) -> PETSc.Mat:
         """The global stiffness matrix, assembled on first use (collective)."""
         if self._matrix is None:
-            self._matrix = self.assemble(element_matrices(self._b_touching, self.springs),
-                                         self.touching)
+            self._matrix = self.assemble(self._b_touching, self.springs, self.touching)
         return self._matrix
 
     # -- element algebra on a subset of contacts ---------------------------------------
@@ -125,49 +163,76 @@ class GlobalSystem:
                                self.layout.node_dofs(ends[:, 1])], axis=1)
 
     # -- assembly --------------------------------------------------------------------
-    def assemble(self, elements: np.ndarray, contacts: np.ndarray) -> PETSc.Mat:
-        """Sum element matrices (len(contacts), 2d, 2d) into a distributed AIJ matrix."""
+    def assemble(self, b: np.ndarray, springs: np.ndarray, contacts: np.ndarray) -> PETSc.Mat:
+        """K = sum_c T^cT B^cT S B^c T^c (Eqs. 14, 16) over ``contacts`` (those touching this
+        rank's rows) as one sparse product: with B the (k M) x n_dofs matrix stacking each
+        contact's kinematic rows ``b`` (M, k, 2d) and S = diag(``springs``) repeated, this
+        rank's rows are (B^T)_owned S B. The CSR arrays are handed to PETSc as they are
+        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
         lay = self.layout
-        dofs = self.contact_dofs(contacts)
-        rows = np.broadcast_to(dofs[:, :, None], elements.shape).ravel()
-        cols = np.broadcast_to(dofs[:, None, :], elements.shape).ravel()
-        mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
-        local = sp.csr_matrix((elements.ravel()[mine], (rows[mine] - lay.dof_start, cols[mine])),
-                              shape=(lay.n_local_dofs, lay.n_dofs))
-        local.sum_duplicates()
+        m, k, width = b.shape
+        dofs = self._touching_dofs if contacts is self.touching else self.contact_dofs(contacts)
+        cols = np.broadcast_to(dofs[:, None, :], (m, k, width))
+        big_b = sp.csr_matrix((b.reshape(-1), cols.reshape(-1),
+                               np.arange(0, m * k * width + 1, width)), shape=(m * k, lay.n_dofs))
+        owned_bt = big_b.T.tocsr()[lay.dof_start:lay.dof_end]
+        owned_bt.data *= np.tile(springs, m)[owned_bt.indices]
+        local = owned_bt @ big_b
         local.sort_indices()
-        mat = PETSc.Mat().createAIJ(size=((lay.n_local_dofs, lay.n_dofs),) * 2,
-                                    csr=(local.indptr.astype(PETSc.IntType),
-                                         local.indices.astype(PETSc.IntType), local.data),
-                                    comm=self.comm)
-        mat.assemble()
+        mat = _aij_with_arrays(local, lay, self.comm)
         mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return mat
 
     def affine_load(self, alpha) -> PETSc.Vec:
         """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
-        c = self.touching
-        force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
-                           self.affine_relative_displacement(alpha, c))
         vec = self.layout.create_vec()
-        vec.setArray(self.layout.sum_rows(self.contact_dofs(c).ravel(), force.ravel()))
+        vec.setArray(self.affine_load_array(alpha))
         return vec
 
+    def affine_load_array(self, alpha) -> np.ndarray:
+        """The owned rows of the affine load b (see :meth:`affine_load`); kept per alpha."""
+        key = tuple(np.asarray(alpha, dtype=float).ravel())
+        if key not in self._loads:
+            force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
+                               self.affine_relative_displacement(alpha, self.touching))
+            self._loads[key] = np.bincount(self._load_rows,
+                                           weights=force.ravel()[self._load_mine],
+                                           minlength=self.layout.n_local_dofs)
+        return self._loads[key]
+
+    def generalised_force(self, alpha, field: np.ndarray) -> np.ndarray:
+        """b - K u on the owned DOFs: each particle's resultant force (and moment) under the
+        displacement gradient ``alpha`` with the fluctuations ``field`` (zero: equilibrium)."""
+        u = self.layout.wrap(field)
+        r = self.layout.create_vec()
+        self.matrix.mult(u, r)
+        out = self.affine_load_array(alpha) - r.getArray(readonly=True)
+        u.destroy()
+        r.destroy()
+        return out
+
     # -- contact quantities from a fluctuation field ------------------------------------
-    def gather_contact_dofs(self, field: PETSc.Vec) -> np.ndarray:
+    def gather_contact_dofs(self, field: np.ndarray) -> np.ndarray:
         """Fluctuation DOFs W (Eq. 12) of every owned contact, shape (len(owned), 2d)."""
+        vec = self.layout.wrap(field)
         if self._ghosts is None:
-            dofs = self.contact_dofs(self.owned)
-            needed, inverse = np.unique(dofs, return_inverse=True)
+            # the nodes the owned contacts touch, their DOFs gathered into one local vector
+            ends = self.network.contacts[self.owned]
+            nodes, inverse = np.unique(ends, return_inverse=True)
+            d = self.layout.d
+            needed = self.layout.node_dofs(nodes).ravel()
+            slots = self.layout.node_dofs(inverse.reshape(ends.shape).ravel()).reshape(
+                len(ends), 2 * d)
             index = PETSc.IS().createGeneral(needed.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
             local = PETSc.Vec().createSeq(len(needed), comm=PETSc.COMM_SELF)
-            self._ghosts = (PETSc.Scatter().create(field, index, local, None), local,
-                            inverse.reshape(dofs.shape))
+            self._ghosts = (PETSc.Scatter().create(vec, index, local, None), local, slots)
+            index.destroy()
         scatter, local, inverse = self._ghosts
-        scatter.scatter(field, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        scatter.scatter(vec, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        vec.destroy()
         return local.getArray(readonly=True)[inverse]
 
-    def relative_displacement(self, alpha, field: PETSc.Vec | None) -> np.ndarray:
+    def relative_displacement(self, alpha, field: np.ndarray | None) -> np.ndarray:
         """Delta = Delta^alpha + B W in contact coordinates for the owned contacts.
 
         ``field`` None is the mean field (all fluctuations zero, Eq. 11)."""
@@ -177,9 +242,19 @@ class GlobalSystem:
                                       self.gather_contact_dofs(field))
         return delta
 
+    def largest_contact_term(self, alpha, field: np.ndarray) -> float:
+        """max over owned contacts of k (|Delta^alpha| + |B| |W|): the size of the terms that
+        cancel in a particle's resultant (for its round-off floor)."""
+        terms = np.abs(self.affine_relative_displacement(alpha, self.owned))
+        terms += np.einsum("mki,mi->mk", np.abs(self._b_owned),
+                           np.abs(self.gather_contact_dofs(field)))
+        return float(np.max(terms @ self.springs, initial=0.0))
+
     def destroy(self):
         if self._matrix is not None:
             self._matrix.destroy()
+            self._matrix = None
         if self._ghosts is not None:
             for obj in self._ghosts[:2]:
                 obj.destroy()
+            self._ghosts = None
