@@ -13,8 +13,8 @@ import os
 import time
 
 PHASES = ("startup", "imports", "scene", "read", "filter", "network", "system", "assembly",
-          "factorisation", "solves", "rigidity", "kernels", "index_sets", "extraction", "patch_solves",
-          "report", "moduli", "output")
+          "factorisation", "solves", "rigidity", "kernels", "index_sets", "extraction",
+          "patch_solves", "report", "moduli", "output")
 
 
 def process_age() -> float:
