@@ -57,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
 
     phases = Phases()
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["paper"]:  # the paper's figures and tables (granfem.paper.command)
+        from granfem.paper.command import main as paper
+
+        return paper(argv[1:])
     args, petsc_args = parser().parse_known_args(argv)
     unknown = [a for a in petsc_args if a.startswith("--")]
     if unknown:

@@ -1,0 +1,165 @@
+"""The numbers the paper states, computed from our runs (granfem.paper.collect.Run).
+
+Deviations are relative to the exact value (the global solve, the paper's "DEM"), in per
+cent: 100 |M - M_exact| / M_exact, averaged over the kt/kn of a moduli scene (Section 5.2's
+"average relative deviation"; the paper does not list its ratios, docs/paper.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from granfem.paper.collect import AFFINE, EQ21, EXACT, Run, subassembly
+
+SLOPE_RANGE = (1e-6, 1e-3)   # Fig. 9's small-kt range for the slope of log K against log kt
+SMALL_KT = 1e-4              # G/K at kt/kn <= this is the 'constant' small-kt value (Fig. 10)
+
+
+def relative_deviation(run: Run, quantity: str, what: dict, kt_min: float = 0.0) -> np.ndarray:
+    """100 |M - M_exact| / M_exact at every kt/kn >= kt_min where both exist."""
+    out = []
+    for kt in run.ratios(**EXACT):
+        exact, value = run.value(quantity, kt, **EXACT), run.value(quantity, kt, **what)
+        if kt >= kt_min and exact and value is not None:
+            out.append(100.0 * abs(value - exact) / exact)
+    return np.array(out)
+
+
+def deviation_table(run: Run, orders=(2, 3, 4), kt_min: float = 0.0) -> dict:
+    """Section 5.2's average relative deviations (stress-based, local) per quantity and m,
+    with the uniform strain's (Eq. 21 and the affine field) beside them."""
+    table = {}
+    for quantity in ("K", "G"):
+        row = {}
+        for m in orders:
+            deviations = relative_deviation(run, quantity, subassembly(m), kt_min)
+            if len(deviations):
+                row[m] = float(np.mean(deviations))
+        row["eq21"] = float(np.mean(relative_deviation(run, quantity, EQ21, kt_min)))
+        row["affine"] = float(np.mean(relative_deviation(run, quantity, AFFINE, kt_min)))
+        row["max_over_kt"] = {m: float(np.max(relative_deviation(run, quantity,
+                                                                 subassembly(m), kt_min)))
+                              for m in orders}
+        table[quantity] = row
+    table["ratios"] = [float(k) for k in run.ratios(**EXACT) if k >= kt_min]
+    return table
+
+
+def energy_bound_violations(run: Run) -> list[dict]:
+    """Energy-based predictions below the exact value (the bound of Eq. 9 broken): should be
+    none; tolerance 1e-9 relative."""
+    bad = []
+    for rec in run.select(method="subassembly", predictor="energy"):
+        for quantity in ("K", "G"):
+            exact = run.value(quantity, rec["kt_over_kn"], **EXACT)
+            value = rec.get(quantity)
+            if exact is not None and value is not None and value < exact * (1 - 1e-9):
+                bad.append({"kt_over_kn": rec["kt_over_kn"], "order": rec["order"],
+                            "stiffness": rec["stiffness"], "quantity": quantity,
+                            "value": value, "exact": exact})
+    return bad
+
+
+def small_kt_slope(run: Run, quantity: str = "K", kt_range=SLOPE_RANGE) -> float | None:
+    """Least-squares slope of log M against log kt/kn over ``kt_range`` (Fig. 9: 1 below the
+    isostatic Γ = 4)."""
+    kt, values = run.curve(quantity, **EXACT)
+    keep = (kt >= kt_range[0] * (1 - 1e-12)) & (kt <= kt_range[1] * (1 + 1e-12)) & (values > 0)
+    if keep.sum() < 2:
+        return None
+    return float(np.polyfit(np.log(kt[keep]), np.log(values[keep]), 1)[0])
+
+
+def stiffness_ratios(run: Run, quantity: str = "K") -> dict:
+    """M(kt/kn = 1) over M at kt = 0 (central forces: the limit kt -> 0 where the network is
+    rigid without tangential springs) and over M at the smallest kt > 0 of the run."""
+    kt, values = run.curve(quantity, **EXACT)
+    one = run.value(quantity, 1.0, **EXACT)
+    out = {"at_1": one}
+    zero = run.value(quantity, 0.0, **EXACT)
+    out["at_0"] = zero
+    out["ratio_to_0"] = one / zero if one and zero else None
+    positive = kt[kt > 0]
+    if len(positive):
+        low = float(positive.min())
+        value = run.value(quantity, low, **EXACT)
+        out.update({"smallest_kt": low, "at_smallest_kt": value,
+                    "ratio_to_smallest_kt": one / value if one and value else None})
+    return out
+
+
+def shear_over_bulk(run: Run) -> dict:
+    """G/K of the exact moduli against kt/kn (Fig. 10) and its spread at kt/kn <= SMALL_KT
+    (the paper: constant for small kt/kn)."""
+    kt, k = run.curve("K", **EXACT)
+    _, g = run.curve("G", **EXACT)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(k > 0, g / k, np.nan)
+    small = (kt > 0) & (kt <= SMALL_KT) & np.isfinite(ratio)
+    spread = (float(np.ptp(ratio[small]) / np.mean(ratio[small])) if small.sum() > 1
+              else None)
+    return {"kt": kt.tolist(), "G_over_K": ratio.tolist(),
+            "small_kt_mean": float(np.mean(ratio[small])) if small.any() else None,
+            "small_kt_relative_spread": spread}
+
+
+def orders_curve(run: Run, quantity: str, predictor: str, stiffness: str = "local",
+                 kt: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """(m, M) for m = 0 (the affine field over the actual contacts: the uniform strain of
+    the contacts themselves) and every sub-assembly order of the run (Figs. 6, 8)."""
+    m = [0] + run.orders(stiffness=stiffness)
+    values = [run.value(quantity, kt, method="mean_field_exact", predictor=predictor)]
+    values += [run.value(quantity, kt, **subassembly(o, predictor, stiffness)) for o in m[1:]]
+    return np.array(m), np.array([np.nan if v is None else v for v in values])
+
+
+def fig6_checks(run: Run, kt: float = 0.5, paper_orders: int = 4) -> dict:
+    """Section 5.1 on Fig. 6: the energy-based G above the exact value at every m (Eq. 9, a
+    theorem), the stress-based one above it too for m <= ``paper_orders`` (the paper's
+    case; it is no bound), and the stress-based one the closer of the two, order by order."""
+    exact = run.value("G", kt, **EXACT)
+    m, stress = orders_curve(run, "G", "stress", kt=kt)
+    _, energy = orders_curve(run, "G", "energy", kt=kt)
+    low = (m >= 1) & (m <= paper_orders)
+    return {"exact": exact, "orders": m.tolist(), "stress": stress.tolist(),
+            "energy": energy.tolist(),
+            "energy_above_exact": bool(np.all(energy[1:] > exact)),
+            "stress_above_exact_to_m4": bool(np.all(stress[low] > exact)),
+            "stress_below_exact_at": [int(o) for o, v in zip(m[1:], stress[1:]) if v < exact],
+            "stress_closer": bool(np.all(np.abs(stress[1:] - exact)
+                                         <= np.abs(energy[1:] - exact)))}
+
+
+def pinv_against_filter(pinv: Run, filtered: Run, orders=(1, 2, 3, 4)) -> list[dict]:
+    """Section 5.4: the sub-assembly moduli with the pseudo-inverse on the unfiltered network
+    against the plain solves on the filtered one, per kt/kn, m and predictor (per cent)."""
+    rows = []
+    for kt in pinv.ratios(method="subassembly"):
+        for m in orders:
+            for predictor in ("stress", "energy"):
+                row = {"kt_over_kn": float(kt), "order": m, "predictor": predictor}
+                for quantity in ("K", "G"):
+                    a = pinv.value(quantity, kt, **subassembly(m, predictor))
+                    b = filtered.value(quantity, kt, **subassembly(m, predictor))
+                    row[f"{quantity}_pinv"], row[f"{quantity}_filter"] = a, b
+                    row[f"{quantity}_difference_percent"] = (100.0 * (a - b) / b
+                                                             if a is not None and b else None)
+                    # each against its own network's exact value: what the method gets wrong
+                    ea, eb = pinv.value(quantity, kt, **EXACT), filtered.value(quantity, kt,
+                                                                               **EXACT)
+                    row[f"{quantity}_error_pinv_percent"] = (100.0 * (a / ea - 1)
+                                                             if a is not None and ea else None)
+                    row[f"{quantity}_error_filter_percent"] = (100.0 * (b / eb - 1)
+                                                               if b is not None and eb else None)
+                if row["K_pinv"] is not None and row["K_filter"] is not None:
+                    rows.append(row)
+    for kt in pinv.ratios(**EXACT):  # the exact moduli of the two networks
+        row = {"kt_over_kn": float(kt), "order": "exact", "predictor": "stress"}
+        for quantity in ("K", "G"):
+            a, b = pinv.value(quantity, kt, **EXACT), filtered.value(quantity, kt, **EXACT)
+            row[f"{quantity}_pinv"], row[f"{quantity}_filter"] = a, b
+            row[f"{quantity}_difference_percent"] = (100.0 * (a - b) / b
+                                                     if a is not None and b else None)
+        if row["K_filter"] is not None:
+            rows.append(row)
+    return rows

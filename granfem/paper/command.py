@@ -1,0 +1,152 @@
+"""``python -m granfem paper [--quick] [--out DIR] [--fresh] [PETSc options]``: run the scenes
+of ``inputs/paper/`` and write the paper's figures and tables under DIR.
+
+Collective over MPI.COMM_WORLD (``mpiexec -n 2 python -m granfem paper``): every scene runs
+on all ranks; rank 0 then reads the results and draws. Each scene's output folder is
+``DIR/runs/<scene>``: a finished run is reused (the runner's resume), so a second call only
+redraws. ``--quick``: the 2,000-disk packings (granfem.paper.scenes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m granfem paper",
+        description="Reproduce the figures and tables of Kruyt, Agnolin, Luding & Rothenburg "
+                    "(JMPS) from the scenes in inputs/paper/ (Figs. 3, 5-10, Sections 4-5).")
+    p.add_argument("--quick", action="store_true",
+                   help="the 2,000-disk packings (about a minute on 2 ranks) instead of the "
+                        "50,000-disk ones")
+    p.add_argument("--out", help="output folder (default: results/paper, or "
+                                 "results/paper_quick with --quick)")
+    p.add_argument("--fresh", action="store_true", help="recompute every scene")
+    p.add_argument("--scenes", default=None,
+                   help="folder of the scenes (default: inputs/paper)")
+    p.add_argument("--draw-only", action="store_true",
+                   help="only redraw from the runs already in DIR/runs")
+    return p
+
+
+def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
+    """Run every scene (collective); returns each scene's wall seconds."""
+    from granfem.study import run
+
+    timings = []
+    for item in found:
+        scene = item.load()
+        scene["output"]["dir"] = str(out / "runs" / item.name)
+        log(f"== {item.name} ({item.particles} particles)")
+        comm.Barrier()
+        t0 = time.perf_counter()
+        run(scene, comm=comm, fresh=fresh)
+        comm.Barrier()
+        timings.append({"scene": item.name, "seconds": time.perf_counter() - t0,
+                        "state": "computed or resumed"})
+    return timings
+
+
+def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
+    """Figures, CSV tables and tables.md from the runs in ``out/runs`` (one process)."""
+    from granfem.paper import figures, packings, tables
+    from granfem.paper.collect import by_study, read_run
+
+    runs = [r for r in (read_run(s, out / "runs" / s.name) for s in found) if r is not None]
+    grouped = by_study(runs)
+    files = {}
+    for s in found:  # the packings of the filtered scenes (not the unfiltered pinv ones)
+        if s.study != "pinv":
+            files.setdefault(s.packing, str(s.packing_file))
+    stats = {name: packings.statistics(path) for name, path in files.items()}
+    structure = {name: packings.structure(path) for name, path in files.items()}
+    sizes = {name: packings.subassembly_sizes(path) for name, path in files.items()}
+    fits = {name: packings.quadratic_fit(v) for name, v in sizes.items()}
+    gammas = {name: s["coordination"] for name, s in stats.items()}
+    figs = out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    drawn = [figures.fig3({n: packings.contact_distribution(p) for n, p in files.items()},
+                          stats, figs),
+             figures.fig5(sizes, fits, gammas, figs)]
+    if grouped.get("orders"):
+        drawn += [figures.fig6(grouped["orders"], gammas, figs),
+                  figures.fig8(grouped["orders"], gammas, figs)]
+    if grouped.get("moduli"):
+        drawn.append(figures.fig7(grouped["moduli"], gammas, figs))
+    if grouped.get("stiffness"):
+        drawn += [figures.fig9(grouped["stiffness"], gammas, figs),
+                  figures.fig10(grouped["stiffness"], gammas, figs)]
+    summary = tables.summary(grouped, stats, structure, sizes, fits)
+    csv_dir = out / "tables"
+    csv_dir.mkdir(parents=True, exist_ok=True)
+    tables.write_csv(summary, grouped, csv_dir)
+    (out / "tables.md").write_text(tables.markdown(summary, timings, quick))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_plain))
+    return {"figures": [str(p) for p in drawn], "summary": summary}
+
+
+def _plain(value):
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(type(value))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args, petsc_args = parser().parse_known_args(argv)
+    unknown = [a for a in petsc_args if a.startswith("--")]
+    if unknown:
+        parser().error(f"unrecognized arguments: {' '.join(unknown)}")
+    import petsc4py
+
+    petsc4py.init([sys.argv[0]] + petsc_args)
+    from mpi4py import MPI
+
+    from granfem.errors import GranfemError
+    from granfem.paper.scenes import FOLDER, discover
+
+    comm = MPI.COMM_WORLD
+    rank = comm.Get_rank()
+
+    def log(message):
+        if rank == 0:
+            print(message, flush=True)
+
+    out = Path(args.out or ROOT / "results" / ("paper_quick" if args.quick else "paper"))
+    try:
+        found = discover(Path(args.scenes) if args.scenes else FOLDER, quick=args.quick)
+        if not found:
+            log("granfem paper: no scenes found")
+            return 1
+        out.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        timings = [] if args.draw_only else run_scenes(found, out, comm, args.fresh, log)
+        log(f"scenes done in {time.perf_counter() - t0:.1f} s; drawing")
+    except GranfemError as exc:
+        if rank == 0:
+            print(f"granfem paper: error: {exc}", file=sys.stderr)
+        return 1
+    status = 0
+    if rank == 0:  # the other ranks wait for the status, never for a rank that failed
+        try:
+            t1 = time.perf_counter()
+            result = draw(found, out, timings, args.quick)
+            log(f"drew {len(result['figures'])} figures in {time.perf_counter() - t1:.1f} s: "
+                f"{out / 'figures'}, tables in {out / 'tables.md'}")
+        except Exception:  # a bug in the drawing: its traceback, status 1 on every rank
+            import traceback
+
+            traceback.print_exc()
+            status = 1
+    return comm.bcast(status, root=0)
