@@ -247,10 +247,12 @@ def _merge(root, members, n):
 
 
 @numba.njit(cache=True)
-def _pebble_game(n_vertices, ends, gains, k, independent):
+def _pebble_game(n_vertices, ends, gains, k, independent, pairs):
     """Play the game over the edges in order; independent[e] is set for accepted edges.
     ``ends`` (m, 2) vertex pairs (tail p, head q), ``gains`` (m, 2) periodic images of q.
-    Returns the rank."""
+    ``pairs``: edges 2i and 2i + 1 are accepted together or not at all (the first is taken
+    back if the second is dependent; no records are kept then, as a set recorded tight with
+    the first edge would not stay so). Returns the rank."""
     peb = np.full(n_vertices, k, dtype=np.int64)
     out = np.full((n_vertices, k), -1, dtype=np.int64)
     mark = np.full(n_vertices, -1, dtype=np.int64)
@@ -269,60 +271,86 @@ def _pebble_game(n_vertices, ends, gains, k, independent):
     #   closes a balanced violation, so it is dependent (an inconsistent one is searched).
     root = np.arange(n_vertices)
     block = np.full(n_vertices, -1, dtype=np.int64)
+    blocks = np.zeros(1, dtype=np.int64)  # the last block id given
     potential = np.zeros((n_vertices, 2), dtype=np.int64)
-    blocks = 0
     stamp = 0
     rank = 0
+    record = not pairs
     for e in range(len(ends)):
         u, v = ends[e, 0], ends[e, 1]
-        if _find(root, u) == _find(root, v):
-            continue  # both ends in one (k, 2)-tight set
-        if block[u] >= 0 and block[u] == block[v] and \
-                potential[v, 0] - potential[u, 0] == gains[e, 0] and \
-                potential[v, 1] - potential[u, 1] == gains[e, 1]:
-            continue  # closes a balanced block without winding
-        # 1. three pebbles on u, v: the unbalanced count (l = 2) holds with e
-        ok = True
-        while peb[u] + peb[v] < UNBALANCED_L + 1:
-            stamp += 1
-            found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
-            if not found:
-                ok = False
-                _merge(root, reach, n)  # reach[:n] is (k, 2)-tight
-                break
-        if not ok:
-            continue
-        # 2. a fourth pebble (no balanced count at stake), or else the balance of R + e
-        if peb[u] + peb[v] < BALANCED_L + 1:
-            stamp += 1
-            found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
-            if not found:
-                state = _balance(u, v, gains[e], reach, n, out, ends, gains, local, phi, queue)
-                if state == CONSISTENT:  # dependent; R is a balanced block
-                    for i in range(n):
-                        block[reach[i]] = blocks
-                        potential[reach[i], 0] = phi[i, 0]
-                        potential[reach[i], 1] = phi[i, 1]
-                    blocks += 1
-                    continue
-                _merge(root, reach, n)  # independent, and R + e is (k, 2)-tight
-        # accept: a free pebble of u (or v) covers e
-        x = u if peb[u] > 0 else v
-        peb[x] -= 1
-        for s in range(k):
-            if out[x, s] < 0:
-                out[x, s] = e
-                break
-        independent[e] = True
-        rank += 1
+        second = pairs and e % 2 == 1
+        if second and not independent[e - 1]:
+            continue  # the pair's first edge was dependent
+        accepted = _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack,
+                           local, phi, queue, root, block, blocks, potential, record, stamp)
+        stamp = accepted[1]
+        if accepted[0]:
+            independent[e] = True
+            rank += 1
+        elif second:  # take the first edge back: its pebble returns to its tail
+            for x in (ends[e - 1, 0], ends[e - 1, 1]):
+                for s in range(k):
+                    if out[x, s] == e - 1:
+                        out[x, s] = -1
+                        peb[x] += 1
+            independent[e - 1] = False
+            rank -= 1
     return rank
 
 
-def pebble_game(n_vertices: int, ends, gains, pebbles_per_vertex: int) -> np.ndarray:
+@numba.njit(cache=True)
+def _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack, local, phi, queue,
+            root, block, blocks, potential, record, stamp):
+    """Try edge e = (u, v): (accepted, stamp). Steps 1 and 2 of the module docstring, with
+    the records of tight sets and balanced blocks (read always, written if ``record``)."""
+    if _find(root, u) == _find(root, v):
+        return False, stamp  # both ends in one (k, 2)-tight set
+    if block[u] >= 0 and block[u] == block[v] and \
+            potential[v, 0] - potential[u, 0] == gains[e, 0] and \
+            potential[v, 1] - potential[u, 1] == gains[e, 1]:
+        return False, stamp  # closes a balanced block without winding
+    # 1. three pebbles on u, v: the unbalanced count (l = 2) holds with e
+    while peb[u] + peb[v] < UNBALANCED_L + 1:
+        stamp += 1
+        found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
+        if not found:
+            if record:
+                _merge(root, reach, n)  # reach[:n] is (k, 2)-tight
+            return False, stamp
+    # 2. a fourth pebble (no balanced count at stake), or else the balance of R + e
+    if peb[u] + peb[v] < BALANCED_L + 1:
+        stamp += 1
+        found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
+        if not found:
+            state = _balance(u, v, gains[e], reach, n, out, ends, gains, local, phi, queue)
+            if state == CONSISTENT:  # dependent; R is a balanced block
+                if record:
+                    blocks[0] += 1
+                    for i in range(n):
+                        block[reach[i]] = blocks[0]
+                        potential[reach[i], 0] = phi[i, 0]
+                        potential[reach[i], 1] = phi[i, 1]
+                return False, stamp
+            if record:
+                _merge(root, reach, n)  # independent, and R + e is (k, 2)-tight
+    # accept: a free pebble of u (or v) covers e
+    x = u if peb[u] > 0 else v
+    peb[x] -= 1
+    for s in range(k):
+        if out[x, s] < 0:
+            out[x, s] = e
+            break
+    return True, stamp
+
+
+def pebble_game(n_vertices: int, ends, gains, pebbles_per_vertex: int,
+                pairs: bool = False) -> np.ndarray:
     """Independent edges of a periodic gain graph under the fixed-torus count (module
     docstring): a bool mask over the edges, ``k = pebbles_per_vertex`` (2 or 3). ``ends``
     (m, 2) are vertex pairs (no loops), ``gains`` (m, 2) the integer periodic image of the
-    head (branch vector l = X^q + gain * box - X^p). Its sum is the rank."""
+    head (branch vector l = X^q + gain * box - X^p). Its sum is the rank. ``pairs``: edges
+    2i, 2i + 1 (a contact's two constraints) join together or not at all (greedy; slower, for
+    building networks)."""
     ends = np.ascontiguousarray(ends, dtype=np.int64).reshape(-1, 2)
     gains = np.ascontiguousarray(gains, dtype=np.int64).reshape(-1, 2)
     if len(gains) != len(ends):
@@ -334,7 +362,10 @@ def pebble_game(n_vertices: int, ends, gains, pebbles_per_vertex: int) -> np.nda
     if pebbles_per_vertex not in (2, 3):
         raise ValueError(f"pebbles_per_vertex must be 2 or 3, got {pebbles_per_vertex}")
     independent = np.zeros(len(ends), dtype=np.bool_)
-    _pebble_game(int(n_vertices), ends, gains, int(pebbles_per_vertex), independent)
+    if pairs and len(ends) % 2:
+        raise ValueError("pairs needs an even number of edges")
+    _pebble_game(int(n_vertices), ends, gains, int(pebbles_per_vertex), independent,
+                 bool(pairs))
     return independent
 
 
