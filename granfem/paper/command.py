@@ -68,6 +68,7 @@ def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
     stats = {name: packings.statistics(path) for name, path in files.items()}
     structure = {name: packings.structure(path) for name, path in files.items()}
     sizes = {name: packings.subassembly_sizes(path) for name, path in files.items()}
+    bounds = {name: packings.force_bound(path) for name, path in files.items()}
     fits = {name: packings.quadratic_fit(v) for name, v in sizes.items()}
     gammas = {name: s["coordination"] for name, s in stats.items()}
     figs = out / "figures"
@@ -81,9 +82,9 @@ def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
     if grouped.get("moduli"):
         drawn.append(figures.fig7(grouped["moduli"], gammas, figs))
     if grouped.get("stiffness"):
-        drawn += [figures.fig9(grouped["stiffness"], gammas, figs),
+        drawn += [figures.fig9(grouped["stiffness"], gammas, figs, bounds),
                   figures.fig10(grouped["stiffness"], gammas, figs)]
-    summary = tables.summary(grouped, stats, structure, sizes, fits)
+    summary = tables.summary(grouped, stats, structure, sizes, fits, bounds)
     csv_dir = out / "tables"
     csv_dir.mkdir(parents=True, exist_ok=True)
     tables.write_csv(summary, grouped, csv_dir)

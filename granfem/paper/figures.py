@@ -174,8 +174,9 @@ def fig8(runs: list[Run], gammas: dict, out: Path, kt: float = 0.5) -> Path:
                  3)
 
 
-def fig9(runs: list[Run], gammas: dict, out: Path) -> Path:
-    """Log-log K and G against kt/kn (exact, Eq. 21), the kt = 0 value as a level."""
+def fig9(runs: list[Run], gammas: dict, out: Path, bounds: dict | None = None) -> Path:
+    """Log-log K and G against kt/kn (exact, Eq. 21), the kt = 0 value as a level, and the
+    lower bound on K from the packing's contact forces (granfem.paper.bounds)."""
     fig, axes = _panels(len(runs), rows=2, height=3.0)
     for col, run in enumerate(runs):
         for row, quantity in enumerate(("K", "G")):
@@ -186,6 +187,15 @@ def fig9(runs: list[Run], gammas: dict, out: Path) -> Path:
             kt21, eq21 = run.curve(quantity, **EQ21)
             ax.loglog(kt21[kt21 > 0], eq21[kt21 > 0], **EQ21_STYLE)
             zero = run.value(quantity, 0.0, **EXACT)
+            bound = (bounds or {}).get(run.packing)
+            if quantity == "K" and bound is not None and bound["balanced"]:
+                from granfem.paper.bounds import bulk_lower_bound
+                from granfem.paper.packings import network
+
+                kk = np.logspace(np.log10(kt[pos].min()), 0, 60)
+                low = bulk_lower_bound(network(str(run.scene.packing_file)), kk)
+                ax.loglog(kk[low > 0], low[low > 0], color="tab:green", ls=":", lw=1.4,
+                          label="lower bound from the contact forces")
             if zero:
                 ax.axhline(zero, color="tab:purple", ls="-.", lw=1.0, label="exact at kt = 0")
             ax.set_xlabel("kt/kn")

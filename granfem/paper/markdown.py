@@ -91,14 +91,21 @@ def stiffness_section(summary: dict) -> list[str]:
                      _pct(None if s["G_over_K"]["small_kt_relative_spread"] is None
                           else 100 * s["G_over_K"]["small_kt_relative_spread"], 2),
                      f"{s['kt0_floppy_modes_exact']} / {s['kt0_floppy_modes_mumps']} / "
-                     f"{s['kt0_maxwell']}"])
+                     f"{s['kt0_maxwell']}",
+                     _num(((s.get("force_bound") or {}).get("K_lower") or [None])[0], ".4g"),
+                     _num((s.get("force_bound") or {}).get("ratio_limit"), ".3g")])
     return ["## Section 5.5, Figs. 9 and 10: the limit kt -> 0, ours (paper's)", "",
             "Slope of log K against log kt/kn from 1e-6 to 1e-3; K/kn at kt = 0 (central "
             "forces), at the smallest kt > 0 and at kt/kn = 1; G/K at kt/kn <= 1e-4 and its "
             "spread there; floppy modes at kt = 0: exact (generic count, "
-            "granfem.model.rigidity) / MUMPS null pivots / Maxwell.", ""] + _table(
+            "granfem.model.rigidity) / MUMPS null pivots / Maxwell; K_s(0): the lower bound on "
+            "K at kt = 0 from the packing's own contact forces (granfem.paper.bounds; 0 where "
+            "the normal forces alone do not balance, frictional histories; '-' where the forces "
+            "do not balance on the filtered network, the filter having removed loaded "
+            "contacts), and the largest K(1)/K(0) it allows, K_Eq21 / K_s(0).", ""] + _table(
         ["packing", "K slope", "G slope", "K(0)", "K(smallest kt)", "K(1)", "K(1)/K(0)",
-         "K(1)/K(smallest kt)", "G/K, kt <= 1e-4", "G/K spread", "floppy exact / MUMPS / Maxwell"],
+         "K(1)/K(smallest kt)", "G/K, kt <= 1e-4", "G/K spread", "floppy exact / MUMPS / Maxwell",
+         "K_s(0): bound from the forces", "K(1)/K(0) at most"],
         rows)
 
 

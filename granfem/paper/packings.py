@@ -97,6 +97,14 @@ def structure(path: str) -> dict:
             "coordination": float(nw.coordination)}
 
 
+def force_bound(path: str, kt_over_kn=(0.0, 1e-6, 1e-4, 1e-2, 1.0)) -> dict | None:
+    """The lower bound on K from the stored contact forces (granfem.paper.bounds) on the
+    filtered network, and the forces' balance there (None: the file has no forces)."""
+    from granfem.paper.bounds import summary
+
+    return summary(network(path), kt_over_kn)
+
+
 def label(path) -> str:
     stem = Path(path).stem
     return stem[len("packing_"):] if stem.startswith("packing_") else stem

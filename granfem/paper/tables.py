@@ -13,7 +13,7 @@ from granfem.paper.collect import matching
 
 
 def summary(runs: dict, packing_stats: dict, structure: dict, sizes: dict,
-            fits: dict) -> dict:
+            fits: dict, bounds: dict | None = None) -> dict:
     """Every derived number, by table (JSON-serialisable)."""
     out = {"packings": {name: {**packing_stats[name], **structure.get(name, {})}
                         for name in packing_stats},
@@ -35,7 +35,8 @@ def summary(runs: dict, packing_stats: dict, structure: dict, sizes: dict,
             "G_over_K": analysis.shear_over_bulk(run),
             "kt0_floppy_modes_mumps": zero[0].get("floppy_modes") if zero else None,
             "kt0_floppy_modes_exact": zero[0].get("floppy_modes_exact") if zero else None,
-            "kt0_maxwell": zero[0].get("maxwell_floppy_modes") if zero else None}
+            "kt0_maxwell": zero[0].get("maxwell_floppy_modes") if zero else None,
+            "force_bound": (bounds or {}).get(run.packing)}
     out["stiffness"] = stiffness
     out["fig6"] = {run.packing: analysis.fig6_checks(run) for run in runs.get("orders", [])}
     out["pinv"] = {}
@@ -88,7 +89,12 @@ def write_csv(summary_: dict, runs: dict, out: Path) -> list[Path]:
                            "G_over_K_small_kt": v["G_over_K"]["small_kt_mean"],
                            "floppy_modes_exact_kt0": v["kt0_floppy_modes_exact"],
                            "floppy_modes_mumps_kt0": v["kt0_floppy_modes_mumps"],
-                           "maxwell_kt0": v["kt0_maxwell"]}
+                           "maxwell_kt0": v["kt0_maxwell"],
+                           "K_lower_bound_kt0": ((v["force_bound"] or {}).get("K_lower")
+                                                 or [None])[0],
+                           "K_ratio_limit": (v["force_bound"] or {}).get("ratio_limit"),
+                           "force_imbalance_normal_only": (v["force_bound"] or {}).get(
+                               "imbalance_normal_only")}
                           for k, v in summary_["stiffness"].items()],
         "pinv_vs_filter.csv": [{"packing": k, **row} for k, rows in summary_["pinv"].items()
                                for row in rows],
