@@ -23,8 +23,9 @@ petsc4py.init(sys.argv[:1])
 from mpi4py import MPI  # noqa: E402
 from petsc4py import PETSc  # noqa: E402
 
+from granfem.model.loadings import LOADINGS  # noqa: E402
 from granfem.model.network import build_network  # noqa: E402
-from granfem.moduli import LOADINGS, evaluate  # noqa: E402
+from granfem.moduli import evaluate  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.lattice import perturbed_lattice  # noqa: E402
 from granfem.packing.tiling import tile  # noqa: E402
@@ -76,8 +77,6 @@ def one(base, k, kt, comm):
            "bare_mumps_factor_s": t_bare, "K": response.stress_based.K,
            "G": response.stress_based.G}
     row["total_over_bare"] = row["total_s"] / t_bare
-    for vec in fields.values():
-        vec.destroy()
     solver.destroy()
     system.destroy()
     return row
