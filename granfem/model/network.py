@@ -7,6 +7,7 @@ contiguous range of nodes, the part of one MPI rank, is a compact region of the 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,14 @@ class Network:
     def mean_radius(self) -> float:
         """R-bar of Eq. 22: the mean radius of the non-rattlers."""
         return float(self.radius.mean())
+
+    @functools.cached_property
+    def node_graph(self) -> tuple[np.ndarray, np.ndarray]:
+        """CSR (indptr, indices) of the node graph (granfem.model.neighbourhood.adjacency),
+        built once."""
+        from granfem.model.neighbourhood import adjacency
+
+        return adjacency(self.n_nodes, self.contacts)
 
     def maxwell_floppy_modes(self, dofs_per_node: int) -> int:
         """Maxwell's lower bound on the floppy modes of the network with one particle's

@@ -125,9 +125,10 @@ def solve_patches(ptr, nodes, hops, n_outer, d, a_ptr, a_idx, a_val, rhs, mode, 
     patch's :class:`PatchStatus`.
 
     nodes are union-local node indices (patch i: nodes[ptr[i]:ptr[i+1]], centre first);
-    rhs (nl, n_union_dofs); out (n_patches, nl, d) the centre's fluctuations."""
+    rhs (nl, n_union_dofs); out (n_patches, nl, d) the centre's fluctuations. A column
+    index n_union * d (the sentinel node n_union, never in a patch) is skipped."""
     n_union = rhs.shape[1] // d
-    where = np.full(n_union, -1, dtype=np.int64)
+    where = np.full(n_union + 1, -1, dtype=np.int64)
     kmax = 0
     for i in range(len(ptr) - 1):
         kmax = max(kmax, ptr[i + 1] - ptr[i])
@@ -260,7 +261,7 @@ def patch_matrix(ptr, nodes, d, a_ptr, a_idx, a_val, n_union, i):
     k = ptr[i + 1] - s
     a = np.empty((k * d, k * d))
     b = np.empty((1, k * d))
-    where = np.full(n_union, -1, dtype=np.int64)
+    where = np.full(n_union + 1, -1, dtype=np.int64)
     rhs = np.zeros((1, n_union * d))
     _gather(s, k, d, nodes, where, a_ptr, a_idx, a_val, rhs, a, b)
     return a

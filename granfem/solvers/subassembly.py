@@ -49,7 +49,7 @@ from petsc4py import PETSc
 
 from granfem.model.element import average_kinematics
 from granfem.model.loadings import LOADINGS
-from granfem.model.neighbourhood import HopSets, adjacency, hop_sets
+from granfem.model.neighbourhood import HopSets, hop_sets
 from granfem.solvers import subassembly_report as report
 from granfem.solvers.patches import CSR_INDEX, RING_MIN, PatchMode, solve_patches
 from granfem.solvers.threads import blas_threads
@@ -82,7 +82,7 @@ class PatchSets:
 def patch_sets(system, order: int) -> PatchSets:
     """Step 1: the inner sets (Fig. 2) of the order-``order`` patches of the owned nodes."""
     nw, lay = system.network, system.layout
-    indptr, indices = adjacency(nw.n_nodes, nw.contacts)
+    indptr, indices = nw.node_graph
     sources = np.arange(lay.node_start, lay.node_end, dtype=np.int64)
     hs = hop_sets(indptr, indices, sources, order)
     member = np.zeros(nw.n_nodes, dtype=bool)
@@ -94,36 +94,55 @@ def patch_sets(system, order: int) -> PatchSets:
 
 
 class Union:
-    """Step 2: the union of a rank's patch DOFs as a sequential CSR submatrix of
-    ``matrix`` and the affine loads of ``alphas`` on the same DOFs (collective)."""
+    """Step 2: the union of a rank's patch DOFs as one sequential CSR matrix (rows and
+    columns numbered by position in the union; a column outside it points at the sentinel
+    node ``len(union_nodes)``) and the affine loads of ``alphas`` on the same rows.
 
-    def __init__(self, system, union_nodes: np.ndarray, matrix: PETSc.Mat, alphas):
-        d = system.layout.d
-        dofs = (union_nodes[:, None] * d + np.arange(d)).ravel().astype(PETSc.IntType)
-        index = PETSc.IS().createGeneral(dofs, comm=PETSc.COMM_SELF)
-        sub = matrix.createSubMatrices([index], [index])[0]
-        # fresh arrays; PETSc's index type is the one the kernels are warmed for
-        self.csr = tuple(np.asarray(a, dtype=t) for a, t in
-                         zip(sub.getValuesCSR(), (CSR_INDEX, CSR_INDEX, np.float64)))
+    The union is the rank's owned nodes and a halo owned by other ranks: the owned rows
+    come from the rank's own CSR (``rows``), the halo rows from one
+    ``MatCreateSubMatrices`` over the halo's rows only (collective)."""
+
+    def __init__(self, system, union_nodes: np.ndarray, matrix: PETSc.Mat, rows, alphas):
+        lay = system.layout
+        d = lay.d
+        below = union_nodes[union_nodes < lay.node_start]
+        above = union_nodes[union_nodes >= lay.node_end]
+        halo = np.concatenate([below, above])
+        halo_dofs = (halo[:, None] * d + np.arange(d)).ravel().astype(PETSc.IntType)
+        index = PETSc.IS().createGeneral(halo_dofs, comm=PETSc.COMM_SELF)
+        every = PETSc.IS().createStride(lay.n_dofs, 0, 1, comm=PETSc.COMM_SELF)
+        sub = matrix.createSubMatrices([index], [every])[0]
+        h_ptr, h_idx, h_val = sub.getValuesCSR()
         sub.destroy()
-        local = PETSc.Vec().createSeq(len(dofs), comm=PETSc.COMM_SELF)
-        rhs = np.empty((len(alphas), len(dofs)))
+        split = len(below) * d  # halo rows below the owned ones, then above
+        ptr = np.concatenate([h_ptr[:split], h_ptr[split] + rows.indptr,
+                              h_ptr[split:][1:] + rows.nnz]).astype(CSR_INDEX)
+        cols = np.concatenate([h_idx[:h_ptr[split]], rows.indices, h_idx[h_ptr[split]:]])
+        position = np.full(lay.n_dofs, len(union_nodes) * d, dtype=CSR_INDEX)  # sentinel
+        position[(union_nodes[:, None] * d + np.arange(d)).ravel()] = np.arange(
+            len(union_nodes) * d, dtype=CSR_INDEX)
+        self.csr = (ptr, position[cols],
+                    np.concatenate([h_val[:h_ptr[split]], rows.data, h_val[h_ptr[split]:]]))
+        self.rhs = np.empty((len(alphas), len(union_nodes) * d))
+        local = PETSc.Vec().createSeq(len(halo_dofs), comm=PETSc.COMM_SELF)
         scatter = None
         for k, alpha in enumerate(alphas):
-            b = system.affine_load(alpha)
+            owned = system.affine_load_array(alpha)
+            b = lay.wrap(owned)
             if scatter is None:
                 scatter = PETSc.Scatter().create(b, index, local, None)
             scatter.scatter(b, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
-            rhs[k] = local.getArray(readonly=True)
+            values = local.getArray(readonly=True)
+            self.rhs[k] = np.concatenate([values[:split], owned, values[split:]])
             b.destroy()
-        self.rhs = rhs
-        for obj in (scatter, local, index):
+        for obj in (scatter, local, index, every):
             if obj is not None:
                 obj.destroy()
 
 
-def average_matrix(system) -> PETSc.Mat:
-    """K-bar of Eq. 22 assembled over the network's contacts (Eq. 24's left-hand side)."""
+def average_matrix(system):
+    """K-bar of Eq. 22 assembled over the network's contacts (Eq. 24's left-hand side):
+    the PETSc matrix and this rank's rows."""
     b, springs = average_kinematics(len(system.touching), system.law.kn, system.law.kt,
                                     system.network.mean_radius, system.law.rotations)
     return system.assemble(b, springs, system.touching)
@@ -172,8 +191,9 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
     timing["index_sets_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    matrix = system.matrix if stiffness == "local" else average_matrix(system)
-    part = Union(system, sets.union, matrix, [LOADINGS[name] for name in loadings])
+    matrix, rows = ((system.matrix, system.rows) if stiffness == "local"
+                    else average_matrix(system))
+    part = Union(system, sets.union, matrix, rows, [LOADINGS[name] for name in loadings])
     if matrix is not system.matrix:
         matrix.destroy()
     timing["extraction_s"] = time.perf_counter() - t

@@ -98,15 +98,17 @@ def _aij_with_arrays(local: sp.csr_matrix, lay: Layout, comm) -> PETSc.Mat:
     if comm.Get_size() == 1:
         csr = (local.indptr.astype(index), local.indices.astype(index), local.data)
     else:
-        own = (local.indices >= lay.dof_start) & (local.indices < lay.dof_end)
-        row = np.repeat(np.arange(local.shape[0]), np.diff(local.indptr))
-
-        def part(mask, shift):
-            ptr = np.zeros(local.shape[0] + 1, dtype=index)
-            np.cumsum(np.bincount(row[mask], minlength=local.shape[0]), out=ptr[1:])
-            return ptr, (local.indices[mask] - shift).astype(index), local.data[mask]
-
-        csr = (part(own, lay.dof_start), part(~own, 0))
+        # the off-diagonal entries (columns owned by other ranks) are few: find them, cut
+        # them out of the rows, and shift the rest to local column numbers
+        cols = local.indices
+        off = np.flatnonzero((cols < lay.dof_start) | (cols >= lay.dof_end))
+        rows = np.searchsorted(local.indptr, off, side="right") - 1
+        off_ptr = np.zeros(local.shape[0] + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=local.shape[0]), out=off_ptr[1:])
+        diagonal = ((local.indptr - off_ptr).astype(index),
+                    (np.delete(cols, off) - lay.dof_start).astype(index),
+                    np.delete(local.data, off))
+        csr = (diagonal, (off_ptr.astype(index), cols[off].astype(index), local.data[off]))
     mat = PETSc.Mat().createAIJWithArrays(size=sizes, csr=csr, comm=comm)
     mat.assemble()
     return mat
@@ -133,15 +135,23 @@ class GlobalSystem:
         self._load_mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
         self._load_rows = rows[self._load_mine] - lay.dof_start
         self._loads = {}
-        self._matrix = None
+        self._matrix = self._rows = None
         self._ghosts = None
 
     @property
     def matrix(self) -> PETSc.Mat:
         """The global stiffness matrix, assembled on first use (collective)."""
         if self._matrix is None:
-            self._matrix = self.assemble(self._b_touching, self.springs, self.touching)
+            self._matrix, self._rows = self.assemble(self._b_touching, self.springs,
+                                                     self.touching)
         return self._matrix
+
+    @property
+    def rows(self) -> sp.csr_matrix:
+        """This rank's rows of :attr:`matrix` as scipy CSR with global column numbers (the
+        arrays PETSc holds on one rank; the sub-assembly method reads its patches here)."""
+        self.matrix  # noqa: B018 -- assembled on first use
+        return self._rows
 
     # -- element algebra on a subset of contacts ---------------------------------------
     def kinematics(self, contacts: np.ndarray) -> np.ndarray:
@@ -163,12 +173,13 @@ class GlobalSystem:
                                self.layout.node_dofs(ends[:, 1])], axis=1)
 
     # -- assembly --------------------------------------------------------------------
-    def assemble(self, b: np.ndarray, springs: np.ndarray, contacts: np.ndarray) -> PETSc.Mat:
+    def assemble(self, b: np.ndarray, springs: np.ndarray, contacts: np.ndarray):
         """K = sum_c T^cT B^cT S B^c T^c (Eqs. 14, 16) over ``contacts`` (those touching this
         rank's rows) as one sparse product: with B the (k M) x n_dofs matrix stacking each
         contact's kinematic rows ``b`` (M, k, 2d) and S = diag(``springs``) repeated, this
         rank's rows are (B^T)_owned S B. The CSR arrays are handed to PETSc as they are
-        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
+        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues). Returns the PETSc
+        matrix and this rank's rows (scipy CSR, global columns)."""
         lay = self.layout
         m, k, width = b.shape
         dofs = self._touching_dofs if contacts is self.touching else self.contact_dofs(contacts)
@@ -181,7 +192,7 @@ class GlobalSystem:
         local.sort_indices()
         mat = _aij_with_arrays(local, lay, self.comm)
         mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        return mat
+        return mat, local
 
     def affine_load(self, alpha) -> PETSc.Vec:
         """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
@@ -253,7 +264,7 @@ class GlobalSystem:
     def destroy(self):
         if self._matrix is not None:
             self._matrix.destroy()
-            self._matrix = None
+            self._matrix = self._rows = None
         if self._ghosts is not None:
             for obj in self._ghosts[:2]:
                 obj.destroy()
