@@ -82,6 +82,8 @@ def toml_value(v):
 
 
 def scene_text(packing, tile, kt, method, order=None, options=None, quantities=("K", "G")):
+    """A one-method scene; ``tile`` is k (k x k copies) or (kx, ky)."""
+    kx, ky = (tile, tile) if isinstance(tile, int) else tile
     if method == "global":
         analysis = 'methods = ["global"]'
     elif method == "mean_field":
@@ -89,7 +91,7 @@ def scene_text(packing, tile, kt, method, order=None, options=None, quantities=(
     else:
         analysis = (f'methods = ["subassembly"]\norders = [{order}]\n'
                     'predictors = ["stress", "energy"]')
-    text = (f'[packing]\nfile = "{Path(packing).resolve()}"\ntile = [{tile}, {tile}]\n'
+    text = (f'[packing]\nfile = "{Path(packing).resolve()}"\ntile = [{kx}, {ky}]\n'
             f"[contact]\nkt_over_kn = [{kt!r}]\n[analysis]\n{analysis}\n"
             f"quantities = {toml_value(list(quantities))}\n"
             f'[output]\ndir = "out"\nxdmf = false\n')
@@ -145,7 +147,12 @@ def emit(path, row):
             f.write(json.dumps(row) + "\n")
 
 
+def tiling(args):
+    return args.tile[0] if len(args.tile) == 1 else tuple(args.tile[:2])
+
+
 def cmd_trade(args):
+    args.tile = tiling(args)
     methods = ["global", "mean_field"] + [f"m{m}" for m in args.orders]
     for ranks in args.ranks:
         exact = None
@@ -168,6 +175,7 @@ def cmd_trade(args):
 
 def cmd_pair(args):
     """A B A B ...: the sub-assembly-only scene against the global-only scene."""
+    args.tile = tiling(args)
     a = scene_text(args.packing, args.tile, args.kt, "subassembly", args.order)
     b = scene_text(args.packing, args.tile, args.kt, "global")
     ratios, walls = [], {"subassembly": [], "global": []}
@@ -195,6 +203,7 @@ def cmd_pair(args):
 
 
 def cmd_solvers(args):
+    args.tile = tiling(args)
     reference = None
     for name, (options, ranks_ok) in SOLVERS.items():
         for ranks in args.ranks:
@@ -257,7 +266,8 @@ def main(argv=None):
         p.add_argument("--note", default="", help="what else ran on the machine")
         if name != "startup":
             p.add_argument("--packing", default=str(ROOT / "inputs" / "packing_G408_N50000.h5"))
-            p.add_argument("--tile", type=int, default=1)
+            p.add_argument("--tile", type=int, nargs="+", default=[1],
+                           help="k (k x k copies) or kx ky")
             p.add_argument("--kt", type=float, default=0.5)
     trade, pair, solvers, startup = (sub.choices[n] for n in ("trade", "pair", "solvers",
                                                               "startup"))

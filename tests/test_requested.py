@@ -123,3 +123,20 @@ dir = "out"
     # a record's time counts all its work: the global row includes assembly and solves
     glob = [r for r in data["records"] if r["method"] == "global"][0]
     assert glob["wall_s"] >= glob["timings"]["assembly_s"] + glob["timings"]["factorisation_s"]
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+def test_a_global_only_run_loads_no_numba_meshio_or_matplotlib(tmp_path):
+    """Imports follow the scene: numba (sub-assembly kernels, DEM), meshio (XDMF) and
+    matplotlib (plots) stay unloaded when the scene needs none of them."""
+    path = tmp_path / "s.toml"
+    path.write_text(f'[packing]\nfile = "{PACKING}"\n[contact]\nkt_over_kn = [0.5]\n'
+                    '[analysis]\nmethods = ["global", "mean_field"]\n[output]\ndir = "out"\n')
+    probe = ("import sys, runpy; sys.argv = ['granfem', sys.argv[1]]\n"
+             "try:\n    runpy.run_module('granfem', run_name='__main__')\n"
+             "except SystemExit:\n    pass\n"
+             "print(sorted(m for m in ('numba', 'meshio', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe, str(path)], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
