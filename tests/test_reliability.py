@@ -11,6 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import write_scene
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -40,11 +41,7 @@ xdmf = false
 
 
 def write(directory: Path, text: str, packing=None) -> Path:
-    if MPI.COMM_WORLD.Get_rank() == 0:
-        write_packing(directory / "packing.h5", packing or perturbed_lattice(6, 6, seed=2))
-        (directory / "scene.toml").write_text(text)
-    MPI.COMM_WORLD.Barrier()
-    return directory / "scene.toml"
+    return write_scene(directory, text, packing or perturbed_lattice(6, 6, seed=2))
 
 
 def error_of(tmp_path, text) -> InputError:

@@ -7,24 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import write_scene
 from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
 from granfem.output.results import COLUMNS
-from granfem.packing.io import write_packing
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def write_scene(directory: Path, text: str, packing=None) -> Path:
-    if MPI.COMM_WORLD.Get_rank() == 0:
-        write_packing(directory / "packing.h5", packing or perturbed_lattice(10, 10, seed=3))
-        (directory / "scene.toml").write_text(text)
-    MPI.COMM_WORLD.Barrier()
-    return directory / "scene.toml"
 
 
 BASIC = """
