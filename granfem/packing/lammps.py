@@ -16,10 +16,12 @@ integration ``fix nve/sphere disc`` (disk moments of inertia m r^2 / 2) with
 ``fix enforce2d``, the box strain rate ``fix deform ... trate`` (true strain rate, as the
 numba DEM's ``L <- L (1 + edot dt)`` per step). What LAMMPS lacks is replaced as follows:
 
-* Cundall's local damping (compression) and FIRE (relaxation) by viscous damping
-  ``fix viscous`` of the translations, with a coefficient ``alpha sqrt(kn m_mean)``
-  (compression) and :data:`RELAX_DAMPING` ``sqrt(kn m_mean)`` (relaxation), the rotations being
-  damped through the contacts' tangential springs only;
+* Cundall's local damping (compression) by viscous damping ``fix viscous`` of the
+  translations, coefficient ``alpha sqrt(kn m_mean)``; FIRE (relaxation) by LAMMPS's own
+  FIRE minimizer when frictionless (positions are all such a packing has), by viscous damping
+  :data:`RELAX_DAMPING` ``sqrt(kn m_mean)`` when frictional (rotations damped through the
+  contacts' tangential springs only: LAMMPS's minimizers ignore spins and springs' history),
+  which takes several times the numba FIRE's steps;
 * the search's snapshots keep positions, velocities, spins and box but not the tangential
   springs' history (a restored frictional state restarts its springs from zero);
 * the residual and the mean normal force are computed here from the gathered forces and
@@ -248,12 +250,35 @@ class LammpsDEM:
         cmd("undump contacts")
 
     # -- stepping --------------------------------------------------------------------------
+    def _minimize(self, nsteps, check_every, stop_ratio, stop_p_min):
+        """Frictionless relaxation by LAMMPS's own FIRE (``min_style fire``: positions only,
+        which is all a frictionless packing has), in chunks of CHECK_STEPS iterations with
+        Section 4's residual tested after each; iterations are counted as steps."""
+        cmd = self.lmp.command
+        cmd("min_style fire")
+        done = 0
+        self.stop_reason = "steps"
+        while done < nsteps:
+            k = min(max(check_every, CHECK_STEPS), nsteps - done)
+            cmd(f"minimize 0.0 0.0 {k} {10 * k}")
+            done += k
+            self.steps += k
+            if max(self.residual()) <= stop_ratio:
+                self.stop_reason = "converged"
+                return done, True
+            if self.pressure < stop_p_min:
+                self.stop_reason = "unjammed"
+                return done, False
+        return done, False
+
     def run(self, nsteps, *, damping="local", alpha=0.7, servo=None, p_target=0.0,
             servo_gain=0.0, edot_max=0.0, edot=None, check_every=0, stop_ratio=0.0,
             stop_p_tol=np.inf, stop_p_min=-np.inf, fire_dt_max=None):
         """As :meth:`granfem.packing.dem.DEM.run` for ``servo`` None or "rate"."""
         if servo == "pressure":
             raise NotImplementedError("the LAMMPS engine has no pressure servo")
+        if damping == "fire" and self.kt == 0.0:
+            return self._minimize(nsteps, check_every, stop_ratio, stop_p_min)
         cmd = self.lmp.command
         gamma = ((alpha if damping == "local" else RELAX_DAMPING)
                  * math.sqrt(self.kn * self.m.mean()))
