@@ -41,6 +41,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "cache_dir": Key("path", "packings", "where generated packings are cached"),
         "contact_tol": Key("float", 1e-6, "LAMMPS/text files: contacts are pairs with "
                            "|l| <= (r_p + r_q)(1 + contact_tol)"),
+        "contacts_file": Key("path", None, "LAMMPS dump custom: a 'dump local' file of the "
+                             "same timestep holding the contacts as LAMMPS saw them (atom "
+                             "ids, forces), used instead of detecting them by overlap"),
         "box": Key("list[float]", [], "text files: (Lx, Ly) of the periodic box, if the "
                    "file does not give it"),
         "filter": Key("bool", True, "apply the Section 4 filtering of unstable contacts"),
@@ -170,11 +173,16 @@ def _check_values(src, scene):
         raise InputError(src, "packing.file", "either a packing file or a [packing.generate] "
                          "table, not both or neither")
     if pk["generate"] is not None:
-        from granfem.packing.generate import resolve_params
+        from granfem.packing.params import resolve_params  # no numba
         try:
             pk["generate"] = resolve_params(pk["generate"])
         except ValueError as exc:
             raise InputError(src, "packing.generate", str(exc)) from None
+    if pk["contacts_file"] is not None and pk["file"] is not None and not any(
+            pk["file"].lower().endswith(e) for e in (".dump", ".lammpstrj", ".lammps")) \
+            and not Path(pk["file"]).name.startswith("dump."):
+        raise InputError(src, "packing.contacts_file", "a LAMMPS packing.file (a dump "
+                         "custom: .dump, .lammpstrj, .lammps or dump.*) beside it")
     if pk["box"] and (len(pk["box"]) != 2 or min(pk["box"]) <= 0):
         raise InputError(src, "packing.box", f"two lengths > 0, got {pk['box']}")
     if not 0.0 <= pk["contact_tol"] < 1.0:

@@ -63,8 +63,9 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
                           root=0)
         packing = agreed(comm, read_packing, path)
     else:
+        extra = {"contacts": pk["contacts_file"]} if pk["contacts_file"] else {}
         packing = agreed(comm, read_any, pk["file"], tol=pk["contact_tol"],
-                         box=pk["box"] or None)
+                         box=pk["box"] or None, **extra)
     kx, ky = pk["tile"]
     return agreed(comm, tile, packing, kx, ky) if (kx, ky) != (1, 1) else packing
 

@@ -1,5 +1,7 @@
 """Readers of other codes' packings: LAMMPS dump custom and plain x y r text."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -223,3 +225,25 @@ def test_lammps_dump_local_errors(tmp_path):
         read_lammps_dump(atoms, contacts=local, contact_columns={"id1": "c_x", "id2": "c_cl[2]"})
     with pytest.raises(InputError, match="both fx and fy"):
         read_lammps_dump(atoms, contacts=local, contact_columns={"fx": "c_cl[1]"})
+
+
+def test_scene_reads_contacts_from_a_dump_local(shared_tmp):
+    """packing.contacts_file: the run models the contacts LAMMPS saw (one left out here),
+    not those detected by overlap."""
+    from mpi4py import MPI
+
+    from granfem import scene as scenes
+    from granfem.study import run
+
+    x, r, box = square_lattice()
+    geo, _, _ = detect_contacts(x, r, box, tol=0)
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        write_dump(shared_tmp / "dump.atoms", x, r, box)
+        write_local(shared_tmp / "dump.local", [(p + 1, q + 1) for p, q in geo[1:]], box=box)
+        (shared_tmp / "scene.toml").write_text(
+            '[packing]\nfile = "dump.atoms"\ncontacts_file = "dump.local"\nfilter = false\n'
+            '[analysis]\nmethods = ["mean_field"]\n[output]\ndir = "out"\n')
+    MPI.COMM_WORLD.Barrier()
+    run(scenes.load(shared_tmp / "scene.toml"), fresh=True)
+    meta = json.loads((shared_tmp / "out" / "results.json").read_text())["metadata"]
+    assert meta["packing"]["contacts_in_file"] == len(geo) - 1
