@@ -219,10 +219,14 @@ class RatioStudy:
         response, moduli_s = self._evaluate(solution.fields)
         self.exact = solution.fields
         maxwell = self.network.maxwell_floppy_modes(system.layout.d)
-        with self.phases("rigidity"):  # the exact generic count (granfem.model.rigidity)
-            from granfem.model.rigidity import floppy_modes_exact
+        # the exact generic count (granfem.model.rigidity, numba): where a mechanism shows
+        # (null pivots, or Maxwell's count > 0) or analysis.diagnostics asks for it
+        exact_floppy = None
+        if solution.floppy_modes or maxwell or self.scene["analysis"]["diagnostics"]:
+            with self.phases("rigidity"):
+                from granfem.model.rigidity import floppy_modes_exact
 
-            exact_floppy = floppy_modes_exact(self.network, self.law.rotations)
+                exact_floppy = floppy_modes_exact(self.network, self.law.rotations)
         if solution.floppy_modes or exact_floppy:
             self.log.warn(f"kt/kn = {self.ratio:g}: the network is a mechanism: MUMPS found "
                           f"{solution.floppy_modes} null pivots in the pinned global matrix (a "

@@ -86,7 +86,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              "are not reported unless 'global' is a method"),
         "diagnostics": Key("bool", False, "sub-assembly: the condition number of every patch "
                            "and the eigenmode of the worst one (one eigenvalue pass over all "
-                           "patches; counted in the row's time)"),
+                           "patches; counted in the row's time); global: the exact floppy-mode "
+                           "count (floppy_modes_exact) also where no mechanism shows"),
     },
     "solver": {
         "options": Key("options", {}, "PETSc options for the global KSP, without the "

@@ -30,7 +30,7 @@ BOUND_RTOL = 1e-9  # energy-based >= exact (1 - BOUND_RTOL): Eq. 9 up to round-o
 
 def study(directory: Path, packing, ratios, methods=("global", "mean_field",
                                                      "mean_field_exact", "subassembly"),
-          orders=(1, 2), filtering=True, singular="filter", diagnostics=False):
+          orders=(1, 2), filtering=True, singular="filter", diagnostics=True):
     comm = MPI.COMM_WORLD
     if comm.Get_rank() == 0:
         if not isinstance(packing, (str, Path)):

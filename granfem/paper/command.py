@@ -44,14 +44,32 @@ def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
     for item in found:
         scene = item.load()
         scene["output"]["dir"] = str(out / "runs" / item.name)
-        log(f"== {item.name} ({item.particles} particles)")
+        renew = fresh or changed(scene, out / "runs" / item.name, comm)
+        log(f"== {item.name} ({item.particles} particles)"
+            + (": the scene changed, recomputed (the old results moved aside)"
+               if renew and not fresh else ""))
         comm.Barrier()
         t0 = time.perf_counter()
-        run(scene, comm=comm, fresh=fresh)
+        run(scene, comm=comm, fresh=renew)
         comm.Barrier()
         timings.append({"scene": item.name, "seconds": time.perf_counter() - t0,
                         "state": "computed or resumed"})
     return timings
+
+
+def changed(scene: dict, folder: Path, comm) -> bool:
+    """Whether ``folder`` holds results of another version of the scene (its settings or
+    its packing changed): those are moved aside and the scene recomputed (collective)."""
+    from granfem.study import fingerprint, load_packing
+
+    path = Path(folder) / "results.json"
+    if not path.exists():
+        return False
+    try:
+        old = json.loads(path.read_text())["metadata"]["scene_fingerprint"]
+    except (ValueError, KeyError):
+        return False  # unreadable: the runner refuses it and says so
+    return old != fingerprint(scene, load_packing(scene, comm))
 
 
 def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
