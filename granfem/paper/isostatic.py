@@ -93,7 +93,8 @@ def measure(label, packing, how, folder: Path) -> dict:
     (folder / "scene.toml").write_text(
         f'[packing]\nfile = "packing.h5"\nfilter = {str("cut" not in label).lower()}\n'
         f'[contact]\nkt_over_kn = '
-        f'{list(RATIOS)}\n[analysis]\nmethods = ["global", "mean_field"]\n[output]\n'
+        f'{list(RATIOS)}\n[analysis]\nmethods = ["global", "mean_field"]\ndiagnostics = true\n'
+        f'[output]\n'
         f'dir = "out"\n')
     records = run(scenes.load(folder / "scene.toml"), fresh=True)
     exact = {r["kt_over_kn"]: r for r in records if r["method"] == "global"
