@@ -107,13 +107,144 @@ def cusp_packing(nx: int = 16, ny: int = 16, ratio: float = 100.0, fraction: flo
                           "fraction": fraction, "seed": seed}).validate()
 
 
+def run_study(folder: Path, packing, ratios, filtering=True, singular="filter",
+              orders=(1, 2), diagnostics=True) -> tuple[list[dict], dict]:
+    """granfem.study.run on one network (one process); returns (records, metadata)."""
+    from granfem import scene as scenes
+    from granfem.packing.io import write_packing
+    from granfem.study import run
+
+    folder.mkdir(parents=True, exist_ok=True)
+    if not isinstance(packing, (str, Path)):
+        write_packing(folder / "packing.h5", packing)
+        packing = folder / "packing.h5"
+    (folder / "scene.toml").write_text(
+        f'[packing]\nfile = "{packing}"\nfilter = {str(filtering).lower()}\n[contact]\n'
+        f'kt_over_kn = {list(ratios)}\n[analysis]\nmethods = ["global", "mean_field", '
+        f'"mean_field_exact", "subassembly"]\norders = {list(orders)}\nsingular = '
+        f'"{singular}"\ndiagnostics = {str(diagnostics).lower()}\n[output]\ndir = "out"\n')
+    records = run(scenes.load(folder / "scene.toml"), fresh=True)
+    meta = json.loads((folder / "out" / "results.json").read_text())["metadata"]
+    return records, meta
+
+
+def rows(label: str, records, meta) -> list[dict]:
+    """One row per kt/kn: the exact moduli and their residual's state, the floppy counts,
+    the mean field and the m = 2 predictions with their flags, the patches' conditioning."""
+    out = []
+    for kt in sorted({r["kt_over_kn"] for r in records}):
+        at = [r for r in records if r["kt_over_kn"] == kt]
+        exact = next(r for r in at if r["method"] == "global" and r["predictor"] == "stress")
+        mean = next(r for r in at if r["method"] == "mean_field")
+        sub = {(r["order"], r["predictor"]): r for r in at if r["method"] == "subassembly"}
+        states = sorted({v["state"] for v in exact["residual"].values()})
+        worst = max(max(v.get("residual_force", 0), v.get("residual_moment", 0))
+                    for v in exact["residual"].values())
+        floor = max(v.get("floor", 0) or 0 for v in exact["residual"].values())
+        m2 = sub.get((2, "stress"), {})
+        cond = (m2.get("diagnostics") or {}).get("condition", {})
+        out.append({"network": label, "coordination": meta["packing"]["coordination"],
+                    "kt_over_kn": kt, "K": exact["K"], "G": exact["G"],
+                    "residual": worst, "residual_floor": floor, "state": "/".join(states),
+                    "floppy_exact": exact.get("floppy_modes_exact"),
+                    "floppy_mumps": exact.get("floppy_modes"),
+                    "maxwell": exact.get("maxwell_floppy_modes"),
+                    "K_eq21": mean["K"], "G_eq21": mean["G"],
+                    "K_m2_stress": m2.get("K"), "G_m2_stress": m2.get("G"),
+                    "K_m2_energy": sub.get((2, "energy"), {}).get("K"),
+                    "G_m2_energy": sub.get((2, "energy"), {}).get("G"),
+                    "flags": sorted({f for r in sub.values() for f in r.get("flags", [])}),
+                    "condition_median": cond.get("quantiles", {}).get("median"),
+                    "condition_max": cond.get("quantiles", {}).get("max"),
+                    "patches_above_1e8": cond.get("count_above_1e8")})
+    return out
+
+
+def networks() -> list[tuple[str, object, bool]]:
+    """(label, packing or file, filtering) of the extremes study."""
+    from granfem.packing.io import read_packing
+    from granfem.packing.lattice import triangular_lattice
+
+    out = [(f"{name} (2,000 disks)", ROOT / "inputs" / f"packing_{name}_N2000.h5", True)
+           for name in ("G353", "G408", "G408f", "G429")]
+    out.append(("G408 rigid cut to 4.003 (kt = 0 rigid)",
+                near_isostatic(read_packing(ROOT / "inputs" / "packing_G408_N2000.h5"),
+                               rotations=False, excess=0.005), False))
+    out.append(("G353 cut to 3.06 (rigid with rotations)",
+                near_isostatic(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"),
+                               rotations=True, excess=0.02), False))
+    out.append(("triangular lattice 8 x 8", triangular_lattice(8, 8), True))
+    for ratio in (10.0, 100.0):
+        out.append((f"lattice cusps, radius ratio {ratio:g}", cusp_packing(ratio=ratio), True))
+    return out
+
+
+def cusp_comparison(folder: Path, ratio: float, ratios=(1e-4, 0.5, 1e4)) -> list[dict]:
+    """Plain patch solves against the pseudo-inverse on the cusp network: per kt/kn and m,
+    the relative difference of the moduli and the patches' condition numbers."""
+    packing = cusp_packing(ratio=ratio)
+    plain, _ = run_study(folder / "plain", packing, ratios)
+    pinv, _ = run_study(folder / "pinv", packing, ratios, filtering=False, singular="pinv")
+    other = {(r["kt_over_kn"], r["order"], r["predictor"]): r for r in pinv
+             if r["method"] == "subassembly"}
+    out = []
+    for rec in plain:
+        if rec["method"] != "subassembly":
+            continue
+        twin = other[(rec["kt_over_kn"], rec["order"], rec["predictor"])]
+        cond = rec["diagnostics"]["condition"]
+        out.append({"radius_ratio": ratio, "kt_over_kn": rec["kt_over_kn"],
+                    "order": rec["order"], "predictor": rec["predictor"],
+                    "K": rec["K"], "G": rec["G"],
+                    "K_pinv_minus_plain": (twin["K"] - rec["K"]) / rec["K"],
+                    "G_pinv_minus_plain": (twin["G"] - rec["G"]) / rec["G"],
+                    "condition_median": cond["quantiles"]["median"],
+                    "condition_max": cond["quantiles"]["max"],
+                    "discarded_modes": twin["diagnostics"]["patches"]["discarded_modes"]})
+    return out
+
+
+def markdown(table: list[dict], cusps: list[dict]) -> str:
+    lines = ["| network | Γ | kt/kn | K/kn | G/kn | residual (state) | floppy: exact / MUMPS / "
+             "Maxwell | K, G Eq. 21 | m = 2 stress K, G | m = 2 energy K, G | patch condition "
+             "median / max | flags |", "|" + "---|" * 12]
+    for r in table:
+        lines.append(
+            f"| {r['network']} | {r['coordination']:.3f} | {r['kt_over_kn']:g} | {r['K']:.4g} | "
+            f"{r['G']:.4g} | {r['residual']:.1e} ({r['state']}) | {r['floppy_exact']} / "
+            f"{r['floppy_mumps']} / {r['maxwell']} | {r['K_eq21']:.3g}, {r['G_eq21']:.3g} | "
+            f"{r['K_m2_stress']:.4g}, {r['G_m2_stress']:.4g} | {r['K_m2_energy']:.4g}, "
+            f"{r['G_m2_energy']:.4g} | {r['condition_median']:.3g} / {r['condition_max']:.3g} | "
+            f"{'; '.join(r['flags'])} |")
+    lines += ["", "| radius ratio | kt/kn | m | predictor | K/kn | G/kn | pinv - plain, K | "
+              "pinv - plain, G | condition median / max | modes dropped by pinv |",
+              "|" + "---|" * 10]
+    for c in cusps:
+        lines.append(f"| {c['radius_ratio']:g} | {c['kt_over_kn']:g} | {c['order']} | "
+                     f"{c['predictor']} | {c['K']:.5g} | {c['G']:.5g} | "
+                     f"{c['K_pinv_minus_plain']:.1e} | {c['G_pinv_minus_plain']:.1e} | "
+                     f"{c['condition_median']:.3g} / {c['condition_max']:.3g} | "
+                     f"{c['discarded_modes']} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m granfem.paper.stability")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(json.dumps({"out": str(out)}))
+    table = []
+    for i, (label, packing, filtering) in enumerate(networks()):
+        records, meta = run_study(out / f"net{i:02d}", packing, RATIOS, filtering=filtering)
+        table += rows(label, records, meta)
+    cusps = []
+    for ratio in (10.0, 100.0):
+        cusps += cusp_comparison(out / f"cusp{ratio:g}", ratio)
+    (out / "stability.json").write_text(json.dumps({"extremes": table, "cusps": cusps},
+                                                   indent=1))
+    (out / "stability.md").write_text(markdown(table, cusps))
+    print(markdown(table, cusps))
     return 0
 
 
