@@ -6,6 +6,7 @@ petsc4py.init before PETSc is imported, so they override the scene's and the def
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -62,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser().error(f"unrecognized arguments: {' '.join(unknown)}")
     phases.since_start("startup")  # the interpreter, granfem.cli and the arguments
+    # numpy advises the kernel to back large arrays with 2 MB pages; on this project's
+    # VMs their first-touch faults made large numpy operations 4-5x slower (measured:
+    # docs/benchmarks.md). Off unless the user's environment says otherwise.
+    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     with phases("imports"):
         import petsc4py
 

@@ -41,46 +41,49 @@ class FilterResult:
 
 def degree(n_particles: int, contacts: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """Number of kept contacts of each particle."""
-    ends = contacts[keep].ravel()
-    return np.bincount(ends, minlength=n_particles)
+    weights = keep.astype(np.int64)
+    return (np.bincount(contacts[:, 0], weights=weights, minlength=n_particles)
+            + np.bincount(contacts[:, 1], weights=weights, minlength=n_particles)
+            ).astype(np.int64)
 
 
 def filter_contacts(n_particles: int, contacts: np.ndarray, enabled: bool = True) -> FilterResult:
     """Apply the Section 4 criteria to a contact list; with ``enabled=False`` only count
-    rattlers."""
+    rattlers. The degrees are kept up to date as contacts are dropped (each pass costs
+    one sweep over the contacts, not several)."""
     contacts = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     keep = np.ones(len(contacts), dtype=bool)
-    rattlers = int(np.sum(degree(n_particles, contacts, keep) == 0))
+    deg = degree(n_particles, contacts, keep)
+    rattlers = int(np.sum(deg == 0))
     removed_c = dict.fromkeys(CRITERIA, 0)
     removed_p = dict.fromkeys(CRITERIA, 0)
 
     def drop(particles: np.ndarray, criterion: str) -> bool:
         """Remove every kept contact touching ``particles`` (bool mask over particles)."""
+        if not particles.any():
+            return False
         hit = keep & (particles[contacts[:, 0]] | particles[contacts[:, 1]])
         if not hit.any():
             return False
-        before = degree(n_particles, contacts, keep) > 0
+        ends = contacts[hit].ravel()
+        before = deg[ends] > 0
         keep[hit] = False
-        after = degree(n_particles, contacts, keep) > 0
+        np.subtract.at(deg, ends, 1)
         removed_c[criterion] += int(hit.sum())
-        removed_p[criterion] += int(np.sum(before & ~after))
+        touched = np.unique(ends)
+        removed_p[criterion] += int(np.sum(deg[touched] == 0)) if before.any() else 0
         return True
 
     while enabled:
         changed = False
-        while True:  # criterion 1 to its own fixed point
-            deg = degree(n_particles, contacts, keep)
-            if not drop(deg == 1, CRITERIA[0]):
-                break
+        while drop(deg == 1, CRITERIA[0]):  # criterion 1 to its own fixed point
             changed = True
-        deg = degree(n_particles, contacts, keep)
         two = deg == 2
         chain = keep & two[contacts[:, 0]] & two[contacts[:, 1]]
         in_chain = np.zeros(n_particles, dtype=bool)
         in_chain[contacts[chain].ravel()] = True
         changed |= drop(in_chain, CRITERIA[1])
         if not changed:
-            deg = degree(n_particles, contacts, keep)
             two = (deg == 2).astype(np.int64)
             kc = contacts[keep]
             two_neighbours = (np.bincount(kc[:, 0], weights=two[kc[:, 1]], minlength=n_particles)
@@ -88,6 +91,5 @@ def filter_contacts(n_particles: int, contacts: np.ndarray, enabled: bool = True
             changed |= drop((deg == 3) & (two_neighbours > 1), CRITERIA[2])
         if not changed:
             break
-    active = degree(n_particles, contacts, keep) > 0
-    return FilterResult(keep=keep, active=active, rattlers=rattlers,
+    return FilterResult(keep=keep, active=deg > 0, rattlers=rattlers,
                         removed_contacts=removed_c, removed_particles=removed_p)
