@@ -118,7 +118,8 @@ class RatioStudy:
         self.methods, self.kn = an["methods"], scene["contact"]["kn"]
         self.loadings = loadings_for(an["quantities"])
         self.law = ContactLaw(kn=self.kn, kt=ratio * self.kn,
-                              lever_arm=scene["contact"]["lever_arm"])
+                              lever_arm=scene["contact"]["lever_arm"],
+                              prestress=scene["contact"]["prestress"])
         self.reference = uniform_strain_isotropic(network, self.law.kn, self.law.kt)
         self._system, self.system_s, self.assembly_s = None, 0.0, None
         self.exact, self.exact_moduli = None, None
@@ -227,6 +228,11 @@ class RatioStudy:
                 from granfem.model.rigidity import floppy_modes_exact
 
                 exact_floppy = floppy_modes_exact(self.network, self.law.rotations)
+        if solution.negative_pivots:  # only with contact.prestress (model/prestress.py)
+            self.log.warn(f"kt/kn = {self.ratio:g}: the prestressed network is unstable: "
+                          f"{solution.negative_pivots} negative pivots (the stiffness is not "
+                          f"positive; the energy has no minimum there and the moduli are those "
+                          f"of a saddle point)")
         if solution.floppy_modes or exact_floppy:
             self.log.warn(f"kt/kn = {self.ratio:g}: the network is a mechanism: MUMPS found "
                           f"{solution.floppy_modes} null pivots in the pinned global matrix (a "
@@ -257,10 +263,16 @@ class RatioStudy:
             residual_force=max(solution.residual_force.values()),
             residual_moment=max(solution.residual_moment.values()),
             floppy_modes=solution.floppy_modes, maxwell_floppy_modes=maxwell,
-            floppy_modes_exact=exact_floppy, anisotropy=response.anisotropy,
+            floppy_modes_exact=exact_floppy, negative_pivots=solution.negative_pivots,
+            prestress=self._prestress_note(), anisotropy=response.anisotropy,
             tensor=None if response.tensor is None else response.tensor / self.kn,
             residual=status, timings=timings, iterations=solution.iterations,
             solver=solution.options) for predictor, m in moduli.items()]
+
+    def _prestress_note(self):
+        """Where the initial forces came from (None: the paper's model, no prestress)."""
+        prestress = self.system.prestress
+        return None if prestress is None else prestress.source
 
     def subassembly(self) -> list[dict]:
         """Section 3: every requested order and stiffness variant."""

@@ -137,6 +137,10 @@ def evaluate(system, fields: dict) -> FieldResponse:
     for name, field in fields.items():
         delta = system.relative_displacement(LOADINGS[name], field)
         sigma[name], energy[name] = stress(system, delta), energy_density(system, delta)
+        if getattr(system, "prestress", None) is not None:  # contact.prestress: the turning
+            extra_sigma, extra_energy = system.prestress_terms(LOADINGS[name], field)
+            sigma[name] = sigma[name] + extra_sigma  # of the initial forces (model/prestress)
+            energy[name] += extra_energy
     full = all(name in sigma for name in LOADINGS)
     tensor = stiffness_tensor(sigma) if full else None
     anisotropy = isotropic_projection(tensor)[1] if full else None

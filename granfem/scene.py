@@ -55,6 +55,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "lever_arm": Key("str", "radius", "lever arm of the tangential force: 'radius' (Eq. 14, "
                          "the paper) or 'contact_point' (R^p |l|/(R^p+R^q))",
                          choices=("radius", "contact_point")),
+        "prestress": Key("bool", False, "add the geometric stiffness of the initial contact "
+                         "forces (the file's fn, ft, else fn = kn x overlap) to the matrix, the "
+                         "patches and the affine terms (docs/prestress.md); false: the paper's "
+                         "model"),
     },
     "analysis": {
         "methods": Key("list[str]", ["global", "mean_field", "mean_field_exact"],

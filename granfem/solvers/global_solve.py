@@ -54,6 +54,7 @@ class Solution:
     residual_floor: dict               # loading -> what double precision can resolve
     floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS factorisation)
     iterations: dict = field(default_factory=dict)
+    negative_pivots: int | None = None  # MUMPS INFOG(12) of LDL^T: > 0, not positive (prestress)
     timings: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
 
@@ -158,6 +159,9 @@ class GlobalSolver:
             self._factorise(options)
         self.setup_s = time.perf_counter() - self._t0
         self.floppy_modes = self.infog(28) if self.mumps else None
+        # negative pivots of the symmetric factorisation (Sylvester's inertia): a stiffness
+        # that is not positive, possible only with contact.prestress (an unstable network)
+        self.negative_pivots = self.infog(12) if self.mumps else None
 
     def _factorise(self, options: dict):
         self.ksp = PETSc.KSP().create(comm=self.system.comm)
@@ -273,6 +277,7 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
         residual_s = time.perf_counter() - t0
         return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
                         residual_floor=floor, floppy_modes=solver.floppy_modes, iterations=its,
+                        negative_pivots=solver.negative_pivots,
                         timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
                                  "residual_s": residual_s},
                         options=solver.options)

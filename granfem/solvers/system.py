@@ -40,6 +40,7 @@ class ContactLaw:
     kn: float
     kt: float
     lever_arm: str = "radius"
+    prestress: bool = False  # geometric stiffness of the initial forces (model/prestress.py)
 
     @property
     def rotations(self) -> bool:
@@ -137,13 +138,23 @@ class GlobalSystem:
         self._loads = {}
         self._matrix = self._rows = None
         self._ghosts = None
+        self.prestress = None  # contact.prestress: granfem.model.prestress
+        if law.prestress:
+            from granfem.model.prestress import Prestress
+
+            self.prestress = Prestress.build(network, law.kn, law.rotations, self.touching)
 
     @property
     def matrix(self) -> PETSc.Mat:
         """The global stiffness matrix, assembled on first use (collective)."""
         if self._matrix is None:
-            self._matrix, self._rows = self.assemble(self._b_touching, self.springs,
-                                                     self.touching)
+            b, springs = self._b_touching, self.springs
+            if self.prestress is not None:  # the geometric rows beside the springs' rows
+                m = len(self.touching)
+                b = np.concatenate([b, self.prestress.rows], axis=1)
+                springs = np.concatenate([np.broadcast_to(self.springs, (m, len(springs))),
+                                          self.prestress.weights], axis=1)
+            self._matrix, self._rows = self.assemble(b, springs, self.touching)
         return self._matrix
 
     @property
@@ -187,7 +198,8 @@ class GlobalSystem:
         big_b = sp.csr_matrix((b.reshape(-1), cols.reshape(-1),
                                np.arange(0, m * k * width + 1, width)), shape=(m * k, lay.n_dofs))
         owned_bt = big_b.T.tocsr()[lay.dof_start:lay.dof_end]
-        owned_bt.data *= np.tile(springs, m)[owned_bt.indices]
+        weights = np.broadcast_to(springs, (m, k)).ravel()  # (k,) or per contact (m, k)
+        owned_bt.data *= weights[owned_bt.indices]
         local = owned_bt @ big_b
         local.sort_indices()
         mat = _aij_with_arrays(local, lay, self.comm)
@@ -206,6 +218,11 @@ class GlobalSystem:
         if key not in self._loads:
             force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
                                self.affine_relative_displacement(alpha, self.touching))
+            if self.prestress is not None:  # the geometric rows on the mean field
+                force -= np.einsum("mki,mk,mk->mi", self.prestress.rows,
+                                   self.prestress.weights,
+                                   self.prestress.affine_rows(self.network, alpha,
+                                                              self.touching))
             self._loads[key] = np.bincount(self._load_rows,
                                            weights=force.ravel()[self._load_mine],
                                            minlength=self.layout.n_local_dofs)
@@ -252,6 +269,20 @@ class GlobalSystem:
             delta = delta + np.einsum("mki,mi->mk", self._b_owned,
                                       self.gather_contact_dofs(field))
         return delta
+
+    def prestress_terms(self, alpha, field: np.ndarray | None) -> tuple[np.ndarray, float]:
+        """The geometric parts of the stress (Eq. 2) and of the energy density (Eq. 5) of a
+        field with ``contact.prestress`` (granfem.model.prestress), summed over ranks."""
+        d = self.layout.d
+        translations = None
+        if field is not None:
+            w = self.gather_contact_dofs(field)
+            translations = w[:, d:d + 2] - w[:, 0:2]
+        g = self.prestress.frame_displacement(self.network, alpha, self.owned, translations)
+        sigma, energy = self.prestress.stress_energy(self.network, self.owned, g)
+        area = self.network.area
+        return (self.comm.allreduce(sigma, op=MPI.SUM) / area,
+                self.comm.allreduce(energy, op=MPI.SUM) / area)
 
     def largest_contact_term(self, alpha, field: np.ndarray) -> float:
         """max over owned contacts of k (|Delta^alpha| + |B| |W|): the size of the terms that
