@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "data" / "paper_quick_reference.json"
 FIGURES = ("fig3_contact_distribution.png", "fig5_subassembly_size.png",
            "fig6_energy_stress.png", "fig7_moduli.png", "fig8_average_stiffness.png",
-           "fig9_small_kt.png", "fig10_G_over_K.png")
+           "fig9_small_kt.png", "fig10_G_over_K.png", "fig7_prestress.png",
+           "fig9_prestress.png", "fig10_prestress.png")
 # Tolerances: moduli are sums over contacts in rank-dependent order (1 vs 2 ranks differ by
 # round-off, ~1e-14 relative; MUMPS pivots differ more near mechanisms): 1e-7 relative, and
 # 1e-9 kn absolute for moduli that vanish. Statistics of the files are exact (1e-12).
@@ -77,6 +78,11 @@ def checked_numbers(summary: dict) -> dict:
         for m, g in zip(f["orders"], f["stress"]):
             out[f"fig6/{name}/stress/{m}"] = g
         out[f"fig6/{name}/exact"] = f["exact"]
+    for name, s in summary["prestress"]["stiffness"].items():
+        out[f"prestress/{name}/K_at_0"] = s["K_with"]["at_0"]
+        out[f"prestress/{name}/K_at_1"] = s["K_with"]["at_1"]
+        out[f"prestress/{name}/G_at_0"] = s["G_with"]["at_0"]
+        out[f"prestress/{name}/unstable_ratios"] = len(s["unstable_kt"])
     for name, rows in summary["pinv"].items():
         for r in rows:
             key = f"pinv/{name}/{r['kt_over_kn']:g}/{r['order']}/{r['predictor']}"
@@ -118,7 +124,8 @@ def test_the_papers_physics(quick):
     """What the paper states, asserted on the quick run: K and G proportional to kt/kn as
     kt -> 0 below Γ = 4 (slope within 0.05 of 1, Fig. 9); K finite at kt = 0 above Γ = 4;
     the energy-based predictions bound the exact value (Eq. 9) at every m and kt/kn;
-    deviations fall with m (Section 5.2); N_avg(m) nearly quadratic (Fig. 5)."""
+    deviations fall with m (Section 5.2); N_avg(m) nearly quadratic (Fig. 5); with prestress
+    the G408 moduli at kt = 0 are JAX-MD's."""
     _, summary = quick
     for name, s in summary["stiffness"].items():
         gamma = summary["packings"][name]["coordination"]
@@ -132,6 +139,9 @@ def test_the_papers_physics(quick):
         for q in ("K", "G"):
             row = table["kt_at_least_0.1"][q]
             assert row["4"] < row["2"] < row["eq21"], (name, q)
+    jax_md = summary["prestress"]["stiffness"]["G408_N2000"]  # docs/prestress.md
+    assert abs(jax_md["K_with"]["at_0"] - 0.3687) < 5e-5
+    assert abs(jax_md["G_with"]["at_0"] - 0.0064) < 5e-5
     for name, v in summary["subassembly_size"].items():
         m = np.array([int(k) for k in v["N_avg"]])
         n = np.array(list(v["N_avg"].values()))

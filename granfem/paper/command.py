@@ -102,7 +102,11 @@ def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
     if grouped.get("stiffness"):
         drawn += [figures.fig9(grouped["stiffness"], gammas, figs, bounds),
                   figures.fig10(grouped["stiffness"], gammas, figs)]
+    from granfem.paper import prestressed
+
+    drawn += prestressed.draw(grouped, gammas, figs)
     summary = tables.summary(grouped, stats, structure, sizes, fits, bounds)
+    summary["prestress"] = prestressed.summary(grouped)
     csv_dir = out / "tables"
     csv_dir.mkdir(parents=True, exist_ok=True)
     tables.write_csv(summary, grouped, csv_dir)

@@ -163,5 +163,9 @@ def render(summary: dict, timings: list[dict], quick: bool) -> str:
     for section in (packings_section, deviation_section, stiffness_section, orders_section,
                     pinv_section):
         lines += section(summary)
+    if summary.get("prestress"):
+        from granfem.paper.prestressed import markdown as prestress_section
+
+        lines += prestress_section(summary["prestress"])
     lines += timing_section(timings)
     return "\n".join(lines)

@@ -5,7 +5,9 @@ The study is the file name's first word (what the figures and tables read from i
 - ``moduli``: Fig. 7, the Section 5.2 deviation tables (kt/kn in Fig. 7's range, m = 1-4);
 - ``stiffness``: Figs. 9 and 10 (the global solve from kt = 0 and 1e-6 to 1);
 - ``orders``: Figs. 5, 6 and 8 (kt/kn = 0.5, m = 1-8 or 1-6, local and average stiffness);
-- ``pinv``: Section 5.4 (unfiltered network, pseudo-inverse patches).
+- ``pinv``: Section 5.4 (unfiltered network, pseudo-inverse patches);
+- ``prestress``, ``moduliprestress``: beyond the paper, the stiffness scenes and three ratios
+  of the moduli scenes with contact.prestress (granfem.paper.prestressed).
 
 The packing is the scene's own ``packing.file``: a new packing is picked up by adding
 scenes for it. ``--quick`` runs the scenes whose packing has at most
@@ -19,7 +21,7 @@ from pathlib import Path
 
 from granfem import scene as scenes
 
-STUDIES = ("moduli", "stiffness", "orders", "pinv")
+STUDIES = ("moduli", "stiffness", "orders", "pinv", "prestress", "moduliprestress")
 QUICK_MAX_PARTICLES = 10_000
 FOLDER = Path(__file__).resolve().parents[2] / "inputs" / "paper"
 

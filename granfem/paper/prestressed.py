@@ -1,0 +1,187 @@
+"""Beyond the paper: what the geometric stiffness of the initial forces (contact.prestress,
+docs/prestress.md) does to Figs. 7, 9 and 10. The ``prestress`` scenes are the stiffness
+scenes with prestress, the ``moduliprestress`` ones three ratios of the moduli scenes.
+
+Figures ``fig7_prestress.png``, ``fig9_prestress.png``, ``fig10_prestress.png`` set each
+packing's curves with prestress beside those without; points where the prestressed network
+is unstable (negative pivots of the factorisation) are drawn hollow and listed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from granfem.paper import analysis
+from granfem.paper.collect import EXACT, Run, matching, subassembly
+
+
+def unstable_ratios(run: Run) -> list[float]:
+    """kt/kn at which the prestressed global matrix had negative pivots."""
+    return sorted({float(r["kt_over_kn"]) for r in run.select(**EXACT)
+                   if (r.get("negative_pivots") or 0) > 0})
+
+
+def comparison(with_: Run, without: Run) -> dict:
+    """The numbers of the prestress table for one packing."""
+    unstable = unstable_ratios(with_)
+    stable = [k for k in with_.ratios(**EXACT) if k not in unstable]
+    out = {"unstable_kt": unstable,
+           "stable_from": min((k for k in stable if all(u < k for u in unstable)), default=None)}
+    for quantity in ("K", "G"):
+        for label, run in (("with", with_), ("without", without)):
+            ratios = analysis.stiffness_ratios(run, quantity)
+            out[f"{quantity}_{label}"] = {"at_0": ratios["at_0"], "at_1": ratios["at_1"],
+                                          "ratio_to_0": ratios["ratio_to_0"]}
+    out["G_over_K_with"] = analysis.shear_over_bulk(with_)["small_kt_mean"]
+    out["G_over_K_without"] = analysis.shear_over_bulk(without)["small_kt_mean"]
+    return out
+
+
+def deviations(with_: Run, orders=(2, 3, 4)) -> dict:
+    """Section 5.2's average relative deviation of m = 2-4 over the scene's ratios, with
+    prestress in the exact value and in the predictions alike."""
+    return {q: {m: float(np.mean(analysis.relative_deviation(with_, q, subassembly(m))))
+                for m in orders} for q in ("K", "G")}
+
+
+def summary(runs: dict) -> dict:
+    out = {"stiffness": {}, "deviation": {}}
+    for run in runs.get("prestress", []):
+        base = matching(runs.get("stiffness", []), run.packing)
+        if base is not None:
+            out["stiffness"][run.packing] = comparison(run, base)
+    for run in runs.get("moduliprestress", []):
+        out["deviation"][run.packing] = {"with": deviations(run),
+                                         "ratios": [float(k) for k in run.ratios(**EXACT)]}
+        base = matching(runs.get("moduli", []), run.packing)
+        if base is not None:
+            keep = set(run.ratios(**EXACT))
+            base_rows = [r for r in base.records if r["kt_over_kn"] in keep]
+            out["deviation"][run.packing]["without"] = deviations(
+                Run(scene=base.scene, records=base_rows))
+    return out
+
+
+def draw(runs: dict, gammas: dict, out: Path) -> list[Path]:
+    """The three figures (those whose scenes ran)."""
+    from granfem.paper import figures
+
+    drawn = []
+    pairs = [(r, matching(runs.get("stiffness", []), r.packing))
+             for r in runs.get("prestress", [])]
+    pairs = [(a, b) for a, b in pairs if b is not None]
+    if pairs:
+        drawn += [fig9(pairs, gammas, out, figures), fig10(pairs, gammas, out, figures)]
+    sevens = [(r, matching(runs.get("moduli", []), r.packing))
+              for r in runs.get("moduliprestress", [])]
+    sevens = [(a, b) for a, b in sevens if b is not None]
+    if sevens:
+        drawn.append(fig7(sevens, gammas, out, figures))
+    return drawn
+
+
+def _curve(ax, run, quantity, style, label, loglog=True):
+    kt, values = run.curve(quantity, **EXACT)
+    unstable = set(unstable_ratios(run))
+    ok = (kt > 0) & (values > 0) if loglog else np.isfinite(values)
+    good = ok & np.array([k not in unstable for k in kt])
+    bad = ok & ~good
+    plot = ax.loglog if loglog else ax.plot
+    plot(kt[good], values[good], label=label, **style)  # the line through stable points only
+    if bad.any():
+        ax.plot(kt[bad], values[bad], "o", mfc="white", color=style["color"], ms=6,
+                label="unstable with prestress (negative pivots)")
+
+
+def fig9(pairs, gammas, out, figures) -> Path:
+    fig, axes = figures._panels(len(pairs), rows=2, height=3.0)
+    for col, (with_, without) in enumerate(pairs):
+        for row, quantity in enumerate(("K", "G")):
+            ax = axes[row][col]
+            _curve(ax, without, quantity, {"color": "black", "lw": 1.8, "marker": ".",
+                                           "ls": "-"}, "exact, the paper's model")
+            _curve(ax, with_, quantity, {"color": "tab:red", "lw": 1.4, "marker": ".",
+                                         "ls": "--"}, "exact, with prestress")
+            ax.set_xlabel("kt/kn")
+            ax.set_ylabel(f"{quantity}/kn")
+            ax.grid(alpha=0.3, which="both")
+            figures._log_ticks(ax)
+            if row == 0:
+                ax.set_title(figures.title(with_.packing, gammas.get(with_.packing)),
+                             fontsize=9)
+    handles = {}
+    for ax in axes.ravel():
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    return figures._save(fig, out, "fig9_prestress.png", (list(handles.values()),
+                                                          list(handles)), 3)
+
+
+def fig10(pairs, gammas, out, figures) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for i, (with_, without) in enumerate(pairs):
+        for run, ls, label in ((without, "-", ""), (with_, "--", ", prestress")):
+            ratio = analysis.shear_over_bulk(run)
+            kt, gk = np.array(ratio["kt"]), np.array(ratio["G_over_K"], dtype=float)
+            stable = np.array([k not in set(unstable_ratios(run)) for k in kt])
+            pos = (kt > 0) & np.isfinite(gk) & (gk > 0) & stable
+            ax.semilogx(kt[pos], gk[pos], ls, marker=".", color=figures.colour(i),
+                        label=figures.title(run.packing, gammas.get(run.packing)) + label)
+    ax.set_xlabel("kt/kn")
+    ax.set_ylabel("G/K (exact; unstable points left out)")
+    ax.grid(alpha=0.3, which="both")
+    return figures._save(fig, out, "fig10_prestress.png", ax.get_legend_handles_labels(), 2)
+
+
+def fig7(sevens, gammas, out, figures) -> Path:
+    fig, axes = figures._panels(len(sevens), rows=2, height=3.0)
+    for col, (with_, without) in enumerate(sevens):
+        for row, quantity in enumerate(("K", "G")):
+            ax = axes[row][col]
+            ax.plot(*without.curve(quantity, **EXACT), color="black", lw=1.0, ls=":",
+                    label="exact, the paper's model")
+            ax.plot(*with_.curve(quantity, **EXACT), color="black", lw=1.8,
+                    label="exact, with prestress")
+            for m in (1, 2, 3, 4):
+                ax.plot(*with_.curve(quantity, **subassembly(m)), "-o", ms=3, lw=1.0,
+                        color=figures.ORDER_COLOURS[m], label=f"m = {m}, with prestress")
+            ax.set_xlabel("kt/kn")
+            ax.set_ylabel(f"{quantity}/kn")
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(figures.title(with_.packing, gammas.get(with_.packing)),
+                             fontsize=9)
+    return figures._save(fig, out, "fig7_prestress.png", axes[0][0].get_legend_handles_labels(),
+                         3)
+
+
+def markdown(summary_: dict) -> list[str]:
+    def num(v, fmt=".4g"):
+        return "-" if v is None else format(v, fmt)
+
+    lines = ["## Beyond the paper: prestress (docs/prestress.md)", "",
+             "Exact moduli with the geometric stiffness of the packing's own forces beside the "
+             "paper's model; unstable: ratios with negative pivots (no equilibrium modulus).", ""]
+    lines += ["| packing | K(0) without / with | K(1) without / with | K(1)/K(0) without / "
+              "with | G(0) without / with | G/K at kt <= 1e-4 without / with | unstable at "
+              "kt/kn | stable from |", "|---|---|---|---|---|---|---|---|"]
+    for name, s in summary_["stiffness"].items():
+        kw, kp, gw, gp = s["K_without"], s["K_with"], s["G_without"], s["G_with"]
+        lines.append(f"| {name} | {num(kw['at_0'])} / {num(kp['at_0'])} | {num(kw['at_1'])} / "
+                     f"{num(kp['at_1'])} | {num(kw['ratio_to_0'], '.3g')} / "
+                     f"{num(kp['ratio_to_0'], '.3g')} | {num(gw['at_0'])} / {num(gp['at_0'])} "
+                     f"| {num(s['G_over_K_without'])} / {num(s['G_over_K_with'])} | "
+                     f"{', '.join(f'{k:g}' for k in s['unstable_kt']) or 'none'} | "
+                     f"{num(s['stable_from'], 'g')} |")
+    lines += ["", "Section 5.2's deviations of m = 2, 3, 4 (stress-based, at the prestress "
+              "scene's ratios) without / with prestress:", "",
+              "| packing | modulus | m = 2 | m = 3 | m = 4 |", "|---|---|---|---|---|"]
+    for name, d in summary_["deviation"].items():
+        for q in ("K", "G"):
+            cells = [f"{d['without'][q][m]:.1f} % / {d['with'][q][m]:.1f} %"
+                     if "without" in d else f"- / {d['with'][q][m]:.1f} %" for m in (2, 3, 4)]
+            lines.append(f"| {name} | {q} | " + " | ".join(cells) + " |")
+    return lines + [""]
