@@ -40,21 +40,46 @@ def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
     """Run every scene (collective); returns each scene's wall seconds."""
     from granfem.study import run
 
+    saved = out / "timings.json"  # the time each scene took when it was computed
+    earlier = json.loads(saved.read_text()) if saved.exists() else {}
     timings = []
     for item in found:
         scene = item.load()
-        scene["output"]["dir"] = str(out / "runs" / item.name)
-        renew = fresh or changed(scene, out / "runs" / item.name, comm)
+        folder = out / "runs" / item.name
+        scene["output"]["dir"] = str(folder)
+        renew = fresh or changed(scene, folder, comm)
+        done = not renew and finished(folder, scene["contact"]["kt_over_kn"])
         log(f"== {item.name} ({item.particles} particles)"
             + (": the scene changed, recomputed (the old results moved aside)"
-               if renew and not fresh else ""))
+               if renew and not fresh else ": done before, reused" if done else ""))
         comm.Barrier()
         t0 = time.perf_counter()
         run(scene, comm=comm, fresh=renew)
         comm.Barrier()
-        timings.append({"scene": item.name, "seconds": time.perf_counter() - t0,
-                        "state": "computed or resumed"})
+        seconds = time.perf_counter() - t0
+        if done and item.name in earlier:
+            entry = {**earlier[item.name], "state": f"computed earlier ({seconds:.1f} s now)"}
+        else:
+            entry = {"seconds": seconds, "state": "computed" if not done else "reused",
+                     "ranks": comm.Get_size(), "when": time.strftime("%Y-%m-%d %H:%M")}
+        earlier[item.name] = entry
+        timings.append({"scene": item.name, **entry})
+    if comm.Get_rank() == 0:
+        saved.write_text(json.dumps(earlier, indent=1))
     return timings
+
+
+def finished(folder: Path, ratios) -> bool:
+    """Whether the folder's results already hold every ratio of the scene."""
+    path = Path(folder) / "results.json"
+    if not path.exists():
+        return False
+    try:
+        records = json.loads(path.read_text())["records"]
+    except (ValueError, KeyError):
+        return False
+    have = {f"{r['kt_over_kn']:g}" for r in records}
+    return all(f"{k:g}" in have for k in ratios)
 
 
 def changed(scene: dict, folder: Path, comm) -> bool:

@@ -149,10 +149,13 @@ def pinv_section(summary: dict) -> list[str]:
 
 
 def timing_section(timings: list[dict]) -> list[str]:
-    rows = [[t["scene"], f"{t['seconds']:.1f}", t.get("state", "")] for t in timings]
+    rows = [[t["scene"], f"{t['seconds']:.1f}", t.get("ranks", ""), t.get("when", ""),
+             t.get("state", "")] for t in timings]
     total = sum(t["seconds"] for t in timings)
-    return ["## Time of this command's scenes (this process, wall seconds)", ""] + _table(
-        ["scene", "s", "state"], rows) + [f"Total over the scenes: {total:.1f} s.", ""]
+    return ["## Time of the scenes (wall seconds of the run that computed each)", ""] + _table(
+        ["scene", "s", "ranks", "when", "state"], rows) + [
+        f"Total over the scenes: {total:.1f} s (the whole process adds start-up, reading and "
+        f"drawing: docs/paper.md gives measured totals).", ""]
 
 
 def render(summary: dict, timings: list[dict], quick: bool) -> str:

@@ -52,11 +52,15 @@ def summary(runs: dict) -> dict:
         if base is not None:
             out["stiffness"][run.packing] = comparison(run, base)
     for run in runs.get("moduliprestress", []):
-        out["deviation"][run.packing] = {"with": deviations(run),
-                                         "ratios": [float(k) for k in run.ratios(**EXACT)]}
+        # the stable ratios only: where the prestressed network is unstable there is no
+        # exact modulus to compare with
+        keep = set(run.ratios(**EXACT)) - set(unstable_ratios(run))
+        stable = Run(scene=run.scene, records=[r for r in run.records
+                                               if r["kt_over_kn"] in keep])
+        out["deviation"][run.packing] = {"with": deviations(stable), "ratios": sorted(keep),
+                                         "unstable_kt": unstable_ratios(run)}
         base = matching(runs.get("moduli", []), run.packing)
         if base is not None:
-            keep = set(run.ratios(**EXACT))
             base_rows = [r for r in base.records if r["kt_over_kn"] in keep]
             out["deviation"][run.packing]["without"] = deviations(
                 Run(scene=base.scene, records=base_rows))
@@ -177,11 +181,13 @@ def markdown(summary_: dict) -> list[str]:
                      f"{', '.join(f'{k:g}' for k in s['unstable_kt']) or 'none'} | "
                      f"{num(s['stable_from'], 'g')} |")
     lines += ["", "Section 5.2's deviations of m = 2, 3, 4 (stress-based, at the prestress "
-              "scene's ratios) without / with prestress:", "",
-              "| packing | modulus | m = 2 | m = 3 | m = 4 |", "|---|---|---|---|---|"]
+              "scene's stable ratios) without / with prestress:", "",
+              "| packing | ratios | modulus | m = 2 | m = 3 | m = 4 |",
+              "|---|---|---|---|---|---|"]
     for name, d in summary_["deviation"].items():
+        ratios = ", ".join(f"{k:g}" for k in d["ratios"])
         for q in ("K", "G"):
             cells = [f"{d['without'][q][m]:.1f} % / {d['with'][q][m]:.1f} %"
                      if "without" in d else f"- / {d['with'][q][m]:.1f} %" for m in (2, 3, 4)]
-            lines.append(f"| {name} | {q} | " + " | ".join(cells) + " |")
+            lines.append(f"| {name} | {ratios} | {q} | " + " | ".join(cells) + " |")
     return lines + [""]
