@@ -266,7 +266,7 @@ class RatioStudy:
                 load_kernels()
                 RatioStudy.kernels_loaded = True
                 kernel_s = time.perf_counter() - t0
-        shared = self.assembled() + self.system_s
+        shared = self.system_s  # the patches need no global matrix (Union builds its rows)
         records = []
         for order in an["orders"]:
             for stiffness in an["stiffness"]:

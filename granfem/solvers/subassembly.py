@@ -10,10 +10,9 @@ zero outer fluctuations contribute nothing. Only p's fluctuation {u*, w*} is kep
 :func:`predict` runs four steps, each timed:
 
 1. index sets: the hop sets of the nodes this rank owns (:func:`patch_sets`);
-2. extraction: ONE index-set submatrix of the distributed K (``MatCreateSubMatrices``) over
-   the union of the rank's patches (its owned nodes and an (m-1)-hop halo, some of them
-   owned by the other rank), and the loads scattered to the same DOFs (:class:`Union`);
-   a rank with no nodes takes part in the collective calls with empty index sets;
+2. extraction: the rows of K over the union of the rank's patches (its owned nodes and an
+   (m-1)-hop halo, some of them owned by the other rank) and the loads on the same DOFs,
+   computed by the rank from the contacts that touch them (:class:`Union`; no PETSc);
 3. patch solves: the numba kernel of granfem.solvers.patches, every requested loading
    with one factorisation, OpenBLAS held to one thread (its threads made solves of ~100
    rows ~10x slower);
@@ -45,9 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
-from petsc4py import PETSc
 
-from granfem.model.element import average_kinematics
 from granfem.model.loadings import LOADINGS
 from granfem.model.neighbourhood import HopSets, hop_sets
 from granfem.solvers import subassembly_report as report
@@ -98,54 +95,20 @@ class Union:
     columns numbered by position in the union; a column outside it points at the sentinel
     node ``len(union_nodes)``) and the affine loads of ``alphas`` on the same rows.
 
-    The union is the rank's owned nodes and a halo owned by other ranks: the owned rows
-    come from the rank's own CSR (``rows``), the halo rows from one
-    ``MatCreateSubMatrices`` over the halo's rows only (collective)."""
+    Every rank holds the whole network, so it computes the rows of its union (its owned
+    nodes and a halo of other ranks' nodes) and their loads from the contacts that touch
+    them (GlobalSystem.stiffness_rows, affine_load_rows): no communication, and no PETSc
+    matrix unless the global solve needs one."""
 
-    def __init__(self, system, union_nodes: np.ndarray, matrix: PETSc.Mat, rows, alphas):
-        lay = system.layout
-        d = lay.d
-        below = union_nodes[union_nodes < lay.node_start]
-        above = union_nodes[union_nodes >= lay.node_end]
-        halo = np.concatenate([below, above])
-        halo_dofs = (halo[:, None] * d + np.arange(d)).ravel().astype(PETSc.IntType)
-        index = PETSc.IS().createGeneral(halo_dofs, comm=PETSc.COMM_SELF)
-        every = PETSc.IS().createStride(lay.n_dofs, 0, 1, comm=PETSc.COMM_SELF)
-        sub = matrix.createSubMatrices([index], [every])[0]
-        h_ptr, h_idx, h_val = sub.getValuesCSR()
-        sub.destroy()
-        split = len(below) * d  # halo rows below the owned ones, then above
-        ptr = np.concatenate([h_ptr[:split], h_ptr[split] + rows.indptr,
-                              h_ptr[split:][1:] + rows.nnz]).astype(CSR_INDEX)
-        cols = np.concatenate([h_idx[:h_ptr[split]], rows.indices, h_idx[h_ptr[split]:]])
-        position = np.full(lay.n_dofs, len(union_nodes) * d, dtype=CSR_INDEX)  # sentinel
+    def __init__(self, system, union_nodes: np.ndarray, stiffness: str, alphas):
+        d = system.layout.d
+        rows = system.stiffness_rows(union_nodes, average=stiffness == "average")
+        position = np.full(system.layout.n_dofs, len(union_nodes) * d, dtype=CSR_INDEX)
         position[(union_nodes[:, None] * d + np.arange(d)).ravel()] = np.arange(
             len(union_nodes) * d, dtype=CSR_INDEX)
-        self.csr = (ptr, position[cols],
-                    np.concatenate([h_val[:h_ptr[split]], rows.data, h_val[h_ptr[split]:]]))
-        self.rhs = np.empty((len(alphas), len(union_nodes) * d))
-        local = PETSc.Vec().createSeq(len(halo_dofs), comm=PETSc.COMM_SELF)
-        scatter = None
-        for k, alpha in enumerate(alphas):
-            owned = system.affine_load_array(alpha)
-            b = lay.wrap(owned)
-            if scatter is None:
-                scatter = PETSc.Scatter().create(b, index, local, None)
-            scatter.scatter(b, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
-            values = local.getArray(readonly=True)
-            self.rhs[k] = np.concatenate([values[:split], owned, values[split:]])
-            b.destroy()
-        for obj in (scatter, local, index, every):
-            if obj is not None:
-                obj.destroy()
-
-
-def average_matrix(system):
-    """K-bar of Eq. 22 assembled over the network's contacts (Eq. 24's left-hand side):
-    the PETSc matrix and this rank's rows."""
-    b, springs = average_kinematics(len(system.touching), system.law.kn, system.law.kt,
-                                    system.network.mean_radius, system.law.rotations)
-    return system.assemble(b, springs, system.touching)
+        self.csr = (rows.indptr.astype(CSR_INDEX), position[rows.indices],
+                    rows.data.astype(np.float64, copy=False))
+        self.rhs = np.array([system.affine_load_rows(alpha, union_nodes) for alpha in alphas])
 
 
 def _check(stiffness, singular, rcond, kernel):
@@ -173,8 +136,7 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
 
     The fields are the paper's {u*, w*}: each particle's value from its own sub-assembly,
     not shifted (a uniform translation changes no relative displacement). ``wall_s`` and
-    ``diagnostics["timing"]`` count all the work, the lazy assembly of the global matrix
-    (``system_matrix_s``, when it happened here) and the report included."""
+    ``diagnostics["timing"]`` count all the work, the report included."""
     _check(stiffness, singular, rcond, kernel)
     order = int(order)
     comm, lay = system.comm, system.layout
@@ -182,20 +144,13 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
     timing = {}
     t_start = time.perf_counter()
     cpu_start = time.process_time()
-    t = time.perf_counter()
-    system.matrix  # noqa: B018 -- assembled on first use: shared with the global solve
-    timing["system_matrix_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
     sets = patch_sets(system, order)
     timing["index_sets_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    matrix, rows = ((system.matrix, system.rows) if stiffness == "local"
-                    else average_matrix(system))
-    part = Union(system, sets.union, matrix, rows, [LOADINGS[name] for name in loadings])
-    if matrix is not system.matrix:
-        matrix.destroy()
+    part = Union(system, sets.union, stiffness, [LOADINGS[name] for name in loadings])
     timing["extraction_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -27,6 +27,7 @@ from petsc4py import PETSc
 
 from granfem.model.element import (
     affine_relative_displacement,
+    average_kinematics,
     kinematic_matrix,
     spring_stiffness,
 )
@@ -135,23 +136,21 @@ class GlobalSystem:
         self._load_mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
         self._load_rows = rows[self._load_mine] - lay.dof_start
         self._loads = {}
-        self._matrix = self._rows = None
+        self._matrix = None
         self._ghosts = None
 
     @property
     def matrix(self) -> PETSc.Mat:
-        """The global stiffness matrix, assembled on first use (collective)."""
+        """The global stiffness matrix, assembled on first use (collective): this rank's
+        rows (:meth:`stiffness_rows`) handed to PETSc as they are
+        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
         if self._matrix is None:
-            self._matrix, self._rows = self.assemble(self._b_touching, self.springs,
-                                                     self.touching)
+            lay = self.layout
+            rows = self._row_product(self._b_touching, self.springs, self.touching,
+                                     slice(lay.dof_start, lay.dof_end))
+            self._matrix = _aij_with_arrays(rows, lay, self.comm)
+            self._matrix.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return self._matrix
-
-    @property
-    def rows(self) -> sp.csr_matrix:
-        """This rank's rows of :attr:`matrix` as scipy CSR with global column numbers (the
-        arrays PETSc holds on one rank; the sub-assembly method reads its patches here)."""
-        self.matrix  # noqa: B018 -- assembled on first use
-        return self._rows
 
     # -- element algebra on a subset of contacts ---------------------------------------
     def kinematics(self, contacts: np.ndarray) -> np.ndarray:
@@ -173,32 +172,58 @@ class GlobalSystem:
                                self.layout.node_dofs(ends[:, 1])], axis=1)
 
     # -- assembly --------------------------------------------------------------------
-    def assemble(self, b: np.ndarray, springs: np.ndarray, contacts: np.ndarray):
-        """K = sum_c T^cT B^cT S B^c T^c (Eqs. 14, 16) over ``contacts`` (those touching this
-        rank's rows) as one sparse product: with B the (k M) x n_dofs matrix stacking each
-        contact's kinematic rows ``b`` (M, k, 2d) and S = diag(``springs``) repeated, this
-        rank's rows are (B^T)_owned S B. The CSR arrays are handed to PETSc as they are
-        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues). Returns the PETSc
-        matrix and this rank's rows (scipy CSR, global columns)."""
-        lay = self.layout
+    def stiffness_rows(self, nodes: np.ndarray, average: bool = False) -> sp.csr_matrix:
+        """The rows of K (Eqs. 14, 16; with ``average`` the K-bar of Eq. 22, Eq. 24's
+        left-hand side) of the DOFs of ``nodes`` (sorted node numbers, any rank's), with
+        global column numbers, from the contacts that touch them: no communication."""
+        member = np.zeros(self.network.n_nodes, dtype=bool)
+        member[nodes] = True
+        tail, head = self.network.contacts.T
+        contacts = np.flatnonzero(member[tail] | member[head])
+        if average:
+            b, springs = average_kinematics(len(contacts), self.law.kn, self.law.kt,
+                                            self.network.mean_radius, self.law.rotations)
+        else:
+            b, springs = self.kinematics(contacts), self.springs
+        return self._row_product(b, springs, contacts, self.layout.node_dofs(nodes).ravel())
+
+    def _row_product(self, b, springs, contacts, row_dofs) -> sp.csr_matrix:
+        """K = sum_c T^cT B^cT S B^c T^c as one sparse product: with B the (k M) x n_dofs
+        matrix stacking the kinematic rows ``b`` (M, k, 2d) of ``contacts`` and
+        S = diag(``springs``) repeated, the rows ``row_dofs`` of B^T S B, sorted CSR with
+        global columns. ``contacts`` must hold every contact touching those rows."""
         m, k, width = b.shape
         dofs = self._touching_dofs if contacts is self.touching else self.contact_dofs(contacts)
         cols = np.broadcast_to(dofs[:, None, :], (m, k, width))
         big_b = sp.csr_matrix((b.reshape(-1), cols.reshape(-1),
-                               np.arange(0, m * k * width + 1, width)), shape=(m * k, lay.n_dofs))
-        owned_bt = big_b.T.tocsr()[lay.dof_start:lay.dof_end]
-        owned_bt.data *= np.tile(springs, m)[owned_bt.indices]
-        local = owned_bt @ big_b
-        local.sort_indices()
-        mat = _aij_with_arrays(local, lay, self.comm)
-        mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        return mat, local
+                               np.arange(0, m * k * width + 1, width)),
+                              shape=(m * k, self.layout.n_dofs))
+        rows_bt = big_b.T.tocsr()[row_dofs]
+        rows_bt.data *= np.tile(springs, m)[rows_bt.indices]
+        rows = rows_bt @ big_b
+        rows.sort_indices()
+        return rows
 
     def affine_load(self, alpha) -> PETSc.Vec:
         """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
         vec = self.layout.create_vec()
         vec.setArray(self.affine_load_array(alpha))
         return vec
+
+    def affine_load_rows(self, alpha, nodes: np.ndarray) -> np.ndarray:
+        """The affine load b (Eqs. 16-17) on the DOFs of ``nodes`` (sorted, any rank's),
+        from the contacts that touch them: no communication."""
+        member = np.full(self.network.n_nodes, -1, dtype=np.int64)
+        member[nodes] = np.arange(len(nodes))
+        tail, head = self.network.contacts.T
+        contacts = np.flatnonzero((member[tail] >= 0) | (member[head] >= 0))
+        force = -np.einsum("mki,k,mk->mi", self.kinematics(contacts), self.springs,
+                           self.affine_relative_displacement(alpha, contacts))
+        d = self.layout.d
+        ends = member[self.network.contacts[contacts]]  # positions among nodes, -1 outside
+        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), 2 * d)
+        inside = np.repeat(ends >= 0, d, axis=1)
+        return np.bincount(slot[inside], weights=force[inside], minlength=len(nodes) * d)
 
     def affine_load_array(self, alpha) -> np.ndarray:
         """The owned rows of the affine load b (see :meth:`affine_load`); kept per alpha."""
@@ -264,7 +289,7 @@ class GlobalSystem:
     def destroy(self):
         if self._matrix is not None:
             self._matrix.destroy()
-            self._matrix = self._rows = None
+            self._matrix = None
         if self._ghosts is not None:
             for obj in self._ghosts[:2]:
                 obj.destroy()
