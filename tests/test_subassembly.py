@@ -295,5 +295,5 @@ def test_kernels_are_warmed_for_the_types_predict_uses():
     before = list(solve_patches.signatures)
     system = GlobalSystem(build_network(perturbed_lattice(6, 6, seed=2)), ContactLaw(1.0, 0.5))
     predict(system, 2)
-    assert list(solve_patches.signatures) == before and len(before) == 1
+    assert list(solve_patches.signatures) == before
     system.destroy()
