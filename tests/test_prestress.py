@@ -170,3 +170,29 @@ def test_unstable_prestressed_network_is_reported(shared_tmp):
     assert low["negative_pivots"] > 0 and high["negative_pivots"] == 0
     assert low["prestress"] == "file" and high["prestress"] == "file"
     assert any("unstable" in w and "kt/kn = 0.0001" in w for w in meta["warnings"])
+
+
+@pytest.mark.parametrize("kt", [0.0, 0.3])
+def test_sub_assemblies_carry_the_prestress(kt):
+    """An order reaching every particle of a small network makes each patch the whole
+    prestressed system: the predictions are then the exact prestressed moduli (so the
+    patches and their loads hold the geometric terms), and differ from the paper's model."""
+    from granfem.solvers.subassembly import predict
+
+    base = perturbed_lattice(4, 6, seed=2)
+    rng = np.random.default_rng(1)
+    packing = Packing(box=base.box, x=base.x, r=base.r, contacts=base.contacts,
+                      shift=base.shift, extra={"fn": rng.uniform(0, 0.05, base.n_contacts),
+                                               "ft": rng.uniform(-0.01, 0.01, base.n_contacts)})
+    network = build_network(packing.validate())
+    system = GlobalSystem(network, ContactLaw(1.0, kt, prestress=True))
+    exact = solve_global(system, loadings=("K", "G")).fields
+    reference = evaluate(system, exact)
+    prediction = predict(system, 30, singular="pinv", exact=exact)
+    got = evaluate(system, prediction.fields)
+    for m in (got.stress_based, got.energy_based):
+        np.testing.assert_allclose([m.K, m.G], [reference.energy_based.K,
+                                                reference.energy_based.G], rtol=1e-8)
+    system.destroy()
+    plain, _ = granfem_moduli(network, kt, prestress=False)
+    assert abs(plain.energy_based.G - reference.energy_based.G) > 1e-3

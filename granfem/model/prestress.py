@@ -92,23 +92,22 @@ def affine_frame_displacement(alpha, branch, normal, tangent) -> np.ndarray:
 @dataclass
 class Prestress:
     """The geometric stiffness of a system's contacts (built by GlobalSystem when
-    ``law.prestress``): rows and weights for the contacts it assembles (``touching``) and
-    the initial forces of those it evaluates (``owned``)."""
+    ``law.prestress``): rows, weights and frame of every contact of the network, and its
+    initial forces."""
 
     fn: np.ndarray          # (M,) initial normal force of every contact of the network
     ft: np.ndarray          # (M,) initial tangential force
     source: str
-    rows: np.ndarray        # (len(touching), 2, 2d) geometric rows
-    weights: np.ndarray     # (len(touching), 2)
-    q: np.ndarray           # (M, 2, 2) eigenvectors of S_g, every contact
+    rows: np.ndarray        # (M, 2, 2d) geometric rows
+    weights: np.ndarray     # (M, 2)
+    q: np.ndarray           # (M, 2, 2) eigenvectors of S_g
 
     @classmethod
-    def build(cls, network, kn: float, rotations: bool, touching: np.ndarray) -> Prestress:
+    def build(cls, network, kn: float, rotations: bool) -> Prestress:
         fn, ft, source = initial_forces(network, kn, rotations)
         rows, weights, q = geometric_rows(network.normal, network.tangent, fn, ft,
                                           network.length, rotations)
-        return cls(fn=fn, ft=ft, source=source, rows=rows[touching],
-                   weights=weights[touching], q=q)
+        return cls(fn=fn, ft=ft, source=source, rows=rows, weights=weights, q=q)
 
     def frame_displacement(self, network, alpha, contacts, translations=None) -> np.ndarray:
         """(dl_n, dl_t) of ``contacts``: the mean field's plus the fluctuations' relative
@@ -122,10 +121,10 @@ class Prestress:
                                                translations)])
         return g
 
-    def affine_rows(self, network, alpha, touching) -> np.ndarray:
-        """The mean field on the geometric rows of the assembled contacts: Q^T (dl_n, dl_t)."""
-        g = self.frame_displacement(network, alpha, touching)
-        return np.einsum("mab,ma->mb", self.q[touching], g)
+    def affine_rows(self, network, alpha, contacts) -> np.ndarray:
+        """The mean field on the geometric rows of ``contacts``: Q^T (dl_n, dl_t)."""
+        g = self.frame_displacement(network, alpha, contacts)
+        return np.einsum("mab,ma->mb", self.q[contacts], g)
 
     def stress_energy(self, network, contacts, g) -> tuple[np.ndarray, float]:
         """The geometric part of Eq. 2 (sum df_g (x) l0, not yet over A) and of the energy

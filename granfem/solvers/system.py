@@ -27,6 +27,7 @@ from petsc4py import PETSc
 
 from granfem.model.element import (
     affine_relative_displacement,
+    average_kinematics,
     kinematic_matrix,
     spring_stiffness,
 )
@@ -136,33 +137,27 @@ class GlobalSystem:
         self._load_mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
         self._load_rows = rows[self._load_mine] - lay.dof_start
         self._loads = {}
-        self._matrix = self._rows = None
+        self._matrix = None
         self._ghosts = None
         self.prestress = None  # contact.prestress: granfem.model.prestress
         if law.prestress:
             from granfem.model.prestress import Prestress
 
-            self.prestress = Prestress.build(network, law.kn, law.rotations, self.touching)
+            self.prestress = Prestress.build(network, law.kn, law.rotations)
 
     @property
     def matrix(self) -> PETSc.Mat:
-        """The global stiffness matrix, assembled on first use (collective)."""
+        """The global stiffness matrix, assembled on first use (collective): this rank's
+        rows (:meth:`stiffness_rows`) handed to PETSc as they are
+        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
         if self._matrix is None:
-            b, springs = self._b_touching, self.springs
-            if self.prestress is not None:  # the geometric rows beside the springs' rows
-                m = len(self.touching)
-                b = np.concatenate([b, self.prestress.rows], axis=1)
-                springs = np.concatenate([np.broadcast_to(self.springs, (m, len(springs))),
-                                          self.prestress.weights], axis=1)
-            self._matrix, self._rows = self.assemble(b, springs, self.touching)
+            lay = self.layout
+            b, springs = self._with_prestress(self._b_touching, self.touching)
+            rows = self._row_product(b, springs, self.touching,
+                                     slice(lay.dof_start, lay.dof_end))
+            self._matrix = _aij_with_arrays(rows, lay, self.comm)
+            self._matrix.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return self._matrix
-
-    @property
-    def rows(self) -> sp.csr_matrix:
-        """This rank's rows of :attr:`matrix` as scipy CSR with global column numbers (the
-        arrays PETSc holds on one rank; the sub-assembly method reads its patches here)."""
-        self.matrix  # noqa: B018 -- assembled on first use
-        return self._rows
 
     # -- element algebra on a subset of contacts ---------------------------------------
     def kinematics(self, contacts: np.ndarray) -> np.ndarray:
@@ -184,27 +179,74 @@ class GlobalSystem:
                                self.layout.node_dofs(ends[:, 1])], axis=1)
 
     # -- assembly --------------------------------------------------------------------
-    def assemble(self, b: np.ndarray, springs: np.ndarray, contacts: np.ndarray):
-        """K = sum_c T^cT B^cT S B^c T^c (Eqs. 14, 16) over ``contacts`` (those touching this
-        rank's rows) as one sparse product: with B the (k M) x n_dofs matrix stacking each
-        contact's kinematic rows ``b`` (M, k, 2d) and S = diag(``springs``) repeated, this
-        rank's rows are (B^T)_owned S B. The CSR arrays are handed to PETSc as they are
-        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues). Returns the PETSc
-        matrix and this rank's rows (scipy CSR, global columns)."""
-        lay = self.layout
+    def stiffness_rows(self, nodes: np.ndarray, average: bool = False) -> sp.csr_matrix:
+        """The rows of K (Eqs. 14, 16; with ``average`` the K-bar of Eq. 22, Eq. 24's
+        left-hand side) of the DOFs of ``nodes`` (sorted node numbers, any rank's), with
+        global column numbers, from the contacts that touch them: no communication."""
+        member = np.zeros(self.network.n_nodes, dtype=bool)
+        member[nodes] = True
+        tail, head = self.network.contacts.T
+        contacts = np.flatnonzero(member[tail] | member[head])
+        if average:  # the paper's K-bar, with or without prestress (docs/prestress.md)
+            b, springs = average_kinematics(len(contacts), self.law.kn, self.law.kt,
+                                            self.network.mean_radius, self.law.rotations)
+        else:
+            b, springs = self._with_prestress(self.kinematics(contacts), contacts)
+        return self._row_product(b, springs, contacts, self.layout.node_dofs(nodes).ravel())
+
+    def _row_product(self, b, springs, contacts, row_dofs) -> sp.csr_matrix:
+        """K = sum_c T^cT B^cT S B^c T^c as one sparse product: with B the (k M) x n_dofs
+        matrix stacking the kinematic rows ``b`` (M, k, 2d) of ``contacts`` and
+        S = diag(``springs``) repeated, the rows ``row_dofs`` of B^T S B, sorted CSR with
+        global columns. ``contacts`` must hold every contact touching those rows."""
         m, k, width = b.shape
         dofs = self._touching_dofs if contacts is self.touching else self.contact_dofs(contacts)
         cols = np.broadcast_to(dofs[:, None, :], (m, k, width))
         big_b = sp.csr_matrix((b.reshape(-1), cols.reshape(-1),
-                               np.arange(0, m * k * width + 1, width)), shape=(m * k, lay.n_dofs))
-        owned_bt = big_b.T.tocsr()[lay.dof_start:lay.dof_end]
+                               np.arange(0, m * k * width + 1, width)),
+                              shape=(m * k, self.layout.n_dofs))
+        rows_bt = big_b.T.tocsr()[row_dofs]
         weights = np.broadcast_to(springs, (m, k)).ravel()  # (k,) or per contact (m, k)
-        owned_bt.data *= weights[owned_bt.indices]
-        local = owned_bt @ big_b
-        local.sort_indices()
-        mat = _aij_with_arrays(local, lay, self.comm)
-        mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        return mat, local
+        rows_bt.data *= weights[rows_bt.indices]
+        rows = rows_bt @ big_b
+        rows.sort_indices()
+        return rows
+
+    # -- prestress (contact.prestress: granfem.model.prestress) -------------------------
+    def _with_prestress(self, b, contacts):
+        """The kinematic rows and spring weights of ``contacts``, with the geometric rows of
+        the initial forces appended when ``contact.prestress`` (weights then per contact)."""
+        if self.prestress is None:
+            return b, self.springs
+        m = len(contacts)
+        return (np.concatenate([b, self.prestress.rows[contacts]], axis=1),
+                np.concatenate([np.broadcast_to(self.springs, (m, len(self.springs))),
+                                self.prestress.weights[contacts]], axis=1))
+
+    def _affine_force(self, alpha, contacts, b) -> np.ndarray:
+        """-B^T S Delta^alpha per contact (M, 2d), with the geometric rows on the mean field
+        when ``contact.prestress``."""
+        force = -np.einsum("mki,k,mk->mi", b, self.springs,
+                           self.affine_relative_displacement(alpha, contacts))
+        if self.prestress is not None:
+            force -= np.einsum("mki,mk,mk->mi", self.prestress.rows[contacts],
+                               self.prestress.weights[contacts],
+                               self.prestress.affine_rows(self.network, alpha, contacts))
+        return force
+
+    def prestress_terms(self, alpha, field: np.ndarray | None) -> tuple[np.ndarray, float]:
+        """The geometric parts of the stress (Eq. 2) and of the energy density (Eq. 5) of a
+        field with ``contact.prestress`` (granfem.model.prestress), summed over ranks."""
+        d = self.layout.d
+        translations = None
+        if field is not None:
+            w = self.gather_contact_dofs(field)
+            translations = w[:, d:d + 2] - w[:, 0:2]
+        g = self.prestress.frame_displacement(self.network, alpha, self.owned, translations)
+        sigma, energy = self.prestress.stress_energy(self.network, self.owned, g)
+        area = self.network.area
+        return (self.comm.allreduce(sigma, op=MPI.SUM) / area,
+                self.comm.allreduce(energy, op=MPI.SUM) / area)
 
     def affine_load(self, alpha) -> PETSc.Vec:
         """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
@@ -212,17 +254,25 @@ class GlobalSystem:
         vec.setArray(self.affine_load_array(alpha))
         return vec
 
+    def affine_load_rows(self, alpha, nodes: np.ndarray) -> np.ndarray:
+        """The affine load b (Eqs. 16-17) on the DOFs of ``nodes`` (sorted, any rank's),
+        from the contacts that touch them: no communication."""
+        member = np.full(self.network.n_nodes, -1, dtype=np.int64)
+        member[nodes] = np.arange(len(nodes))
+        tail, head = self.network.contacts.T
+        contacts = np.flatnonzero((member[tail] >= 0) | (member[head] >= 0))
+        force = self._affine_force(alpha, contacts, self.kinematics(contacts))
+        d = self.layout.d
+        ends = member[self.network.contacts[contacts]]  # positions among nodes, -1 outside
+        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), 2 * d)
+        inside = np.repeat(ends >= 0, d, axis=1)
+        return np.bincount(slot[inside], weights=force[inside], minlength=len(nodes) * d)
+
     def affine_load_array(self, alpha) -> np.ndarray:
         """The owned rows of the affine load b (see :meth:`affine_load`); kept per alpha."""
         key = tuple(np.asarray(alpha, dtype=float).ravel())
         if key not in self._loads:
-            force = -np.einsum("mki,k,mk->mi", self._b_touching, self.springs,
-                               self.affine_relative_displacement(alpha, self.touching))
-            if self.prestress is not None:  # the geometric rows on the mean field
-                force -= np.einsum("mki,mk,mk->mi", self.prestress.rows,
-                                   self.prestress.weights,
-                                   self.prestress.affine_rows(self.network, alpha,
-                                                              self.touching))
+            force = self._affine_force(alpha, self.touching, self._b_touching)
             self._loads[key] = np.bincount(self._load_rows,
                                            weights=force.ravel()[self._load_mine],
                                            minlength=self.layout.n_local_dofs)
@@ -270,20 +320,6 @@ class GlobalSystem:
                                       self.gather_contact_dofs(field))
         return delta
 
-    def prestress_terms(self, alpha, field: np.ndarray | None) -> tuple[np.ndarray, float]:
-        """The geometric parts of the stress (Eq. 2) and of the energy density (Eq. 5) of a
-        field with ``contact.prestress`` (granfem.model.prestress), summed over ranks."""
-        d = self.layout.d
-        translations = None
-        if field is not None:
-            w = self.gather_contact_dofs(field)
-            translations = w[:, d:d + 2] - w[:, 0:2]
-        g = self.prestress.frame_displacement(self.network, alpha, self.owned, translations)
-        sigma, energy = self.prestress.stress_energy(self.network, self.owned, g)
-        area = self.network.area
-        return (self.comm.allreduce(sigma, op=MPI.SUM) / area,
-                self.comm.allreduce(energy, op=MPI.SUM) / area)
-
     def largest_contact_term(self, alpha, field: np.ndarray) -> float:
         """max over owned contacts of k (|Delta^alpha| + |B| |W|): the size of the terms that
         cancel in a particle's resultant (for its round-off floor)."""
@@ -295,7 +331,7 @@ class GlobalSystem:
     def destroy(self):
         if self._matrix is not None:
             self._matrix.destroy()
-            self._matrix = self._rows = None
+            self._matrix = None
         if self._ghosts is not None:
             for obj in self._ghosts[:2]:
                 obj.destroy()
