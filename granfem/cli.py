@@ -27,6 +27,9 @@ PETSc options (command line; they win over [solver] options and the defaults):
   e.g. -granfem_global_ksp_type cg -granfem_global_pc_type gamg -granfem_global_ksp_rtol 1e-12
   A KSP that does not converge is an error. Other PETSc options (-log_view, ...) work too.
 
+python -m granfem paper [--quick] [--out DIR]: the paper's figures and tables from the scenes
+in inputs/paper/ (granfem.paper; python -m granfem paper --help).
+
 outputs (in [output] dir): results.csv (one row per kt_over_kn, method, order, predictor,
 stiffness; K, G, Y in units of kn), results.json (the same with tensors, residuals and
 run metadata), scene.resolved.toml, and XDMF + HDF5 fields of each global solve.

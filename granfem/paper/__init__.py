@@ -11,9 +11,16 @@ Modules, one idea each:
 - :mod:`~granfem.paper.scenes`: which scenes there are (study, packing, scale);
 - :mod:`~granfem.paper.reference`: the paper's own numbers, with where they are stated;
 - :mod:`~granfem.paper.collect`: the runs' records, by method, order, predictor and kt/kn;
-- :mod:`~granfem.paper.packings`: packing statistics and E(theta) (Section 4, Fig. 3) and the
-  sub-assembly sizes N_avg(m) (Fig. 5), from the packing files;
+- :mod:`~granfem.paper.packings`: packing statistics and E(theta) (Section 4, Fig. 3), the
+  sub-assembly sizes N_avg(m) (Fig. 5) and structure measures, from the packing files;
+- :mod:`~granfem.paper.bounds`: the lower bound on K from the packing's own contact forces;
 - :mod:`~granfem.paper.analysis`: the derived numbers (deviations, slopes, ratios, fits);
-- :mod:`~granfem.paper.figures` (matplotlib, Agg) and :mod:`~granfem.paper.tables`;
+- :mod:`~granfem.paper.figures` (matplotlib, Agg), :mod:`~granfem.paper.tables` (CSV) and
+  :mod:`~granfem.paper.markdown` (tables.md);
+- :mod:`~granfem.paper.prestressed`: Figs. 7, 9, 10 with contact.prestress;
 - :mod:`~granfem.paper.command`: the command line.
+
+Separate experiments (their own command lines, results in scripts/results/paper/):
+:mod:`~granfem.paper.stability` (the numerical extremes) and :mod:`~granfem.paper.isostatic`
+(what sets K(1)/K(kt -> 0) at equal coordination).
 """
