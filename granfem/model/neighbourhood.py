@@ -35,12 +35,17 @@ def adjacency(n_nodes: int, contacts: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 @numba.njit(cache=True)
-def _bfs(indptr, indices, sources, order, fill, ptr, nodes, hops, n_inner, n_outer):
-    """Breadth-first search to ``order`` hops from every source (two passes: count, fill)."""
+def _bfs(indptr, indices, sources, order, capacity):
+    """Breadth-first search to ``order`` hops from every source, in one pass: the inner
+    nodes go to growing buffers (doubled when full). Returns (ptr, nodes, hops, n_outer)."""
     n = len(indptr) - 1
     stamp = np.full(n, -1, dtype=np.int64)
     dist = np.zeros(n, dtype=np.int64)
     queue = np.empty(n, dtype=np.int64)
+    ptr = np.zeros(len(sources) + 1, dtype=np.int64)
+    n_outer = np.zeros(len(sources), dtype=np.int64)
+    nodes = np.empty(max(capacity, 1), dtype=np.int64)
+    hops = np.empty(max(capacity, 1), dtype=np.int64)
     for i in range(len(sources)):
         p = sources[i]
         head, tail = 0, 1
@@ -62,14 +67,18 @@ def _bfs(indptr, indices, sources, order, fill, ptr, nodes, hops, n_inner, n_out
                     dist[u] = dist[v] + 1
                     queue[tail] = u
                     tail += 1
-        n_inner[i] = inner
         n_outer[i] = outer
-        if fill:
-            # BFS order: distances never decrease along the queue, so inner nodes lead
-            start = ptr[i]
-            for j in range(inner):
-                nodes[start + j] = queue[j]
-                hops[start + j] = dist[queue[j]]
+        start = ptr[i]
+        if start + inner > len(nodes):
+            grown = max(2 * len(nodes), start + inner)
+            nodes = np.concatenate((nodes, np.empty(grown - len(nodes), dtype=np.int64)))
+            hops = np.concatenate((hops, np.empty(grown - len(hops), dtype=np.int64)))
+        # BFS order: distances never decrease along the queue, so inner nodes lead
+        for j in range(inner):
+            nodes[start + j] = queue[j]
+            hops[start + j] = dist[queue[j]]
+        ptr[i + 1] = start + inner
+    return ptr, nodes[:ptr[-1]], hops[:ptr[-1]], n_outer
 
 
 @dataclass
@@ -102,14 +111,9 @@ def hop_sets(indptr: np.ndarray, indices: np.ndarray, sources, order: int) -> Ho
     if int(order) < 1:
         raise ValueError(f"sub-assembly order must be >= 1, got {order}")
     sources = np.ascontiguousarray(sources, dtype=np.int64)
-    count = np.zeros(len(sources), dtype=np.int64)
-    outer = np.zeros(len(sources), dtype=np.int64)
-    dummy = np.zeros(0, dtype=np.int64)
-    ptr = np.zeros(len(sources) + 1, dtype=np.int64)
-    _bfs(indptr, indices, sources, int(order), False, ptr, dummy, dummy, count, outer)
-    np.cumsum(count, out=ptr[1:])
-    nodes = np.empty(ptr[-1], dtype=np.int64)
-    hops = np.empty(ptr[-1], dtype=np.int64)
-    _bfs(indptr, indices, sources, int(order), True, ptr, nodes, hops, count, outer)
+    capacity = len(sources) * (1 + 3 * int(order) * int(order))  # about N(p; m), Fig. 5
+    ptr, nodes, hops, outer = _bfs(np.asarray(indptr, dtype=np.int64),
+                                   np.asarray(indices, dtype=np.int64), sources, int(order),
+                                   capacity)
     return HopSets(order=int(order), sources=sources, ptr=ptr, nodes=nodes, hops=hops,
                    n_outer=outer)

@@ -97,18 +97,18 @@ class Union:
 
     Every rank holds the whole network, so it computes the rows of its union (its owned
     nodes and a halo of other ranks' nodes) and their loads from the contacts that touch
-    them (GlobalSystem.stiffness_rows, affine_load_rows): no communication, and no PETSc
-    matrix unless the global solve needs one."""
+    them (GlobalSystem.rows_and_loads): no communication, and no PETSc matrix unless the
+    global solve needs one."""
 
     def __init__(self, system, union_nodes: np.ndarray, stiffness: str, alphas):
         d = system.layout.d
-        rows = system.stiffness_rows(union_nodes, average=stiffness == "average")
+        rows, self.rhs = system.rows_and_loads(union_nodes, alphas,
+                                               average=stiffness == "average")
         position = np.full(system.layout.n_dofs, len(union_nodes) * d, dtype=CSR_INDEX)
         position[(union_nodes[:, None] * d + np.arange(d)).ravel()] = np.arange(
             len(union_nodes) * d, dtype=CSR_INDEX)
         self.csr = (rows.indptr.astype(CSR_INDEX), position[rows.indices],
                     rows.data.astype(np.float64, copy=False))
-        self.rhs = np.array([system.affine_load_rows(alpha, union_nodes) for alpha in alphas])
 
 
 def _check(stiffness, singular, rcond, kernel):

@@ -172,20 +172,36 @@ class GlobalSystem:
                                self.layout.node_dofs(ends[:, 1])], axis=1)
 
     # -- assembly --------------------------------------------------------------------
-    def stiffness_rows(self, nodes: np.ndarray, average: bool = False) -> sp.csr_matrix:
+    def rows_and_loads(self, nodes: np.ndarray, alphas, average: bool = False):
         """The rows of K (Eqs. 14, 16; with ``average`` the K-bar of Eq. 22, Eq. 24's
         left-hand side) of the DOFs of ``nodes`` (sorted node numbers, any rank's), with
-        global column numbers, from the contacts that touch them: no communication."""
-        member = np.zeros(self.network.n_nodes, dtype=bool)
-        member[nodes] = True
+        global column numbers, and the affine loads (Eqs. 16-17, always the local
+        stiffness: Eq. 23) of each ``alphas`` on them, shape (len(alphas), d len(nodes)),
+        from the contacts that touch those nodes: no communication."""
+        d = self.layout.d
+        position = np.full(self.network.n_nodes, -1, dtype=np.int64)
+        position[nodes] = np.arange(len(nodes))
         tail, head = self.network.contacts.T
-        contacts = np.flatnonzero(member[tail] | member[head])
+        contacts = np.flatnonzero((position[tail] >= 0) | (position[head] >= 0))
+        b = self.kinematics(contacts)
         if average:
-            b, springs = average_kinematics(len(contacts), self.law.kn, self.law.kt,
-                                            self.network.mean_radius, self.law.rotations)
+            lhs_b, lhs_springs = average_kinematics(len(contacts), self.law.kn, self.law.kt,
+                                                    self.network.mean_radius,
+                                                    self.law.rotations)
         else:
-            b, springs = self.kinematics(contacts), self.springs
-        return self._row_product(b, springs, contacts, self.layout.node_dofs(nodes).ravel())
+            lhs_b, lhs_springs = b, self.springs
+        rows = self._row_product(lhs_b, lhs_springs, contacts,
+                                 self.layout.node_dofs(nodes).ravel())
+        ends = position[self.network.contacts[contacts]]  # among ``nodes``, -1 outside
+        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), 2 * d)
+        inside = np.repeat(ends >= 0, d, axis=1)
+        loads = np.empty((len(alphas), len(nodes) * d))
+        for k, alpha in enumerate(alphas):
+            force = -np.einsum("mki,k,mk->mi", b, self.springs,
+                               self.affine_relative_displacement(alpha, contacts))
+            loads[k] = np.bincount(slot[inside], weights=force[inside],
+                                   minlength=len(nodes) * d)
+        return rows, loads
 
     def _row_product(self, b, springs, contacts, row_dofs) -> sp.csr_matrix:
         """K = sum_c T^cT B^cT S B^c T^c as one sparse product: with B the (k M) x n_dofs
@@ -209,21 +225,6 @@ class GlobalSystem:
         vec = self.layout.create_vec()
         vec.setArray(self.affine_load_array(alpha))
         return vec
-
-    def affine_load_rows(self, alpha, nodes: np.ndarray) -> np.ndarray:
-        """The affine load b (Eqs. 16-17) on the DOFs of ``nodes`` (sorted, any rank's),
-        from the contacts that touch them: no communication."""
-        member = np.full(self.network.n_nodes, -1, dtype=np.int64)
-        member[nodes] = np.arange(len(nodes))
-        tail, head = self.network.contacts.T
-        contacts = np.flatnonzero((member[tail] >= 0) | (member[head] >= 0))
-        force = -np.einsum("mki,k,mk->mi", self.kinematics(contacts), self.springs,
-                           self.affine_relative_displacement(alpha, contacts))
-        d = self.layout.d
-        ends = member[self.network.contacts[contacts]]  # positions among nodes, -1 outside
-        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), 2 * d)
-        inside = np.repeat(ends >= 0, d, axis=1)
-        return np.bincount(slot[inside], weights=force[inside], minlength=len(nodes) * d)
 
     def affine_load_array(self, alpha) -> np.ndarray:
         """The owned rows of the affine load b (see :meth:`affine_load`); kept per alpha."""
