@@ -9,8 +9,9 @@ venv="$here/.venv"
 petsc_dir=/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
 debs=(python3-petsc4py python3-petsc4py-real python3-mpi4py python3-scipy
       python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib
-      python3-lammps liblammps0 liblammps-dev)  # LAMMPS: the generator's engine = "lammps"
-                                               # (-dev brings the liblammps.so it loads)
+      python3-lammps liblammps0 liblammps-dev   # LAMMPS: the generator's engine = "lammps"
+                                                # (-dev brings the liblammps.so it loads)
+      gcc libc6-dev liblapack3 libblas3)        # granfem/native/kernels.c
 
 missing=()
 for p in "${debs[@]}"; do
@@ -43,6 +44,11 @@ if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
         --ignore-installed "ruff==0.17.7"
     "$venv/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"
     touch "$stamp"
+fi
+# the native kernels (C: hop sets and patch solves) against the machine's LAPACK/BLAS
+lib="$here/granfem/native/_kernels.so"
+if [ ! -f "$lib" ] || [ "$here/granfem/native/kernels.c" -nt "$lib" ]; then
+    "$venv/bin/python" -c "from granfem import native; native.build()"
 fi
 "$venv/bin/python" -c "import petsc4py, mpi4py, meshio, h5py, lammps, granfem" \
     || { echo "install.sh: the environment in $venv is broken; remove it and run again" >&2; exit 1; }

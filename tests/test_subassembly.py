@@ -286,14 +286,17 @@ def test_lapack_cholesky_binding_against_numpy():
     assert cholesky_in_place(singular) > 0  # not positive definite: LAPACK's info
 
 
-def test_kernels_are_warmed_for_the_types_predict_uses():
-    """load_kernels compiles/loads exactly the signature predict calls (no compilation in
-    the first timed order)."""
-    from granfem.solvers.patches import load_kernels, solve_patches
+def test_native_kernels_build_from_source(tmp_path):
+    """The C kernels compile with the machine's gcc and LAPACK, and the built library
+    factorises like numpy (a fresh build, not the installed one)."""
+    import ctypes
 
-    load_kernels()
-    before = list(solve_patches.signatures)
-    system = GlobalSystem(build_network(perturbed_lattice(6, 6, seed=2)), ContactLaw(1.0, 0.5))
-    predict(system, 2)
-    assert list(solve_patches.signatures) == before
-    system.destroy()
+    from granfem import native
+
+    lib = ctypes.CDLL(str(native.build(tmp_path / "kernels.so")))
+    lib.cholesky_upper.restype = ctypes.c_int
+    lib.cholesky_upper.argtypes = [native.F64, native.INT]
+    a = np.array([[4.0, 2.0], [2.0, 3.0]])
+    u = a.copy()
+    assert lib.cholesky_upper(u, 2) == 0
+    np.testing.assert_allclose(np.triu(u), np.linalg.cholesky(a).T, rtol=1e-14)
