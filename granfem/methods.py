@@ -9,7 +9,7 @@
 
 Each record's ``wall_s`` is all the work done for it, as if computed alone at this ratio
 once the packing is read: its own phases plus the shared set-up it needs (the system's
-kinematics, the assembly of the global matrix, the numba kernels' loading for the first
+kinematics, the assembly of the global matrix, the native kernels' loading for the first
 sub-assembly record of the run). The run's phases (granfem.timing) count every second once.
 """
 
@@ -107,7 +107,7 @@ def residual_status(solution, tol, log, ratio) -> dict:
 class RatioStudy:
     """Every requested method at one stiffness ratio k_t/k_n; :meth:`records` runs them."""
 
-    kernels_loaded = False  # numba's kernels are loaded once per process
+    kernels_loaded = False  # the native kernels are loaded once per process
 
     def __init__(self, scene, network, ratio, pinned, comm, log, out_dir, phases):
         from granfem.solvers.system import ContactLaw  # the PETSc boundary, loaded on use
@@ -258,7 +258,7 @@ class RatioStudy:
         an = self.scene["analysis"]
         kernel_s = 0.0
         t0 = time.perf_counter()
-        with self.phases("kernels"):  # numba and the kernels from its disk cache: once
+        with self.phases("kernels"):  # the native (C) kernels: loaded once
             from granfem.solvers.patches import load_kernels
             from granfem.solvers.subassembly import predict
 

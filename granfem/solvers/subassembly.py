@@ -13,7 +13,7 @@ zero outer fluctuations contribute nothing. Only p's fluctuation {u*, w*} is kep
 2. extraction: the rows of K over the union of the rank's patches (its owned nodes and an
    (m-1)-hop halo, some of them owned by the other rank) and the loads on the same DOFs,
    computed by the rank from the contacts that touch them (:class:`Union`; no PETSc);
-3. patch solves: the numba kernel of granfem.solvers.patches, every requested loading
+3. patch solves: the C kernel of granfem.solvers.patches, every requested loading
    with one factorisation, OpenBLAS held to one thread (its threads made solves of ~100
    rows ~10x slower);
 4. the report (granfem.solvers.subassembly_report): cheap counts always, condition numbers

@@ -1,6 +1,6 @@
 """BLAS threads per MPI rank.
 
-Debian's OpenBLAS (the one numpy, MUMPS and numba's LAPACK calls share in this process)
+Debian's OpenBLAS (the one numpy, MUMPS and the native kernels share in this process)
 starts one thread per core. Two ranks on two cores then run four BLAS threads and the
 dense kernels of MUMPS's factorisation slow down instead of speeding up (measured in
 scripts/bench_global.py). ``blas_threads`` holds OpenBLAS to a given count for a block of
