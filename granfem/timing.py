@@ -36,7 +36,6 @@ class Phases:
     def __init__(self):
         self.started = time.time() - process_age()  # the process's start, epoch seconds
         self.seconds = dict.fromkeys(PHASES, 0.0)
-        self._mark = time.perf_counter()
 
     def add(self, name: str, seconds: float) -> None:
         self.seconds[name] = self.seconds.get(name, 0.0) + float(seconds)
@@ -44,7 +43,6 @@ class Phases:
     def since_start(self, name: str) -> None:
         """Charge everything from the process start until now to ``name`` (start-up)."""
         self.add(name, max(0.0, time.time() - self.started - sum(self.seconds.values())))
-        self._mark = time.perf_counter()
 
     @contextlib.contextmanager
     def __call__(self, name: str):

@@ -36,6 +36,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = str(ROOT / ".venv" / "bin" / "python")
 ENV = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
@@ -256,10 +258,121 @@ def cmd_startup(args):
                          "note": args.note})
 
 
+def load_rows(paths):
+    rows = []
+    for path in paths:
+        for line in Path(path).read_text().splitlines():
+            if line.strip():
+                rows.append(json.loads(line))
+    return rows
+
+
+def label(method):
+    return {"global": "global (MUMPS)", "mean_field": "mean field"}.get(
+        method, f"m = {method[1:]}")
+
+
+def error(row, name, predictor="stress"):
+    value = row.get(f"err_{name}_{predictor}")
+    return None if value is None else abs(value)
+
+
+def cmd_plot(args):
+    """Error against whole-process time (one panel per packing), time against N, and the
+    summary tables (Markdown) from the JSON lines of ``trade``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in load_rows(args.files) if "method" in r and r.get("status") == "ok"]
+    single = [r for r in rows if r["tile"] in (1, [1, 1]) and r["ranks"] == args.ranks]
+    packings = sorted({r["packing"] for r in single})
+    methods = ["mean_field"] + [f"m{k}" for k in range(1, 9)]
+    colours = plt.get_cmap("tab10")
+    fig, axes = plt.subplots(1, len(packings), figsize=(5.2 * len(packings), 4.6),
+                             squeeze=False, sharey=True)
+    for ax, packing in zip(axes[0], packings):
+        mine = {r["method"]: r for r in single if r["packing"] == packing}
+        for k, method in enumerate(methods):
+            r = mine.get(method)
+            if r is None:
+                continue
+            for name, marker in (("K", "o"), ("G", "s")):
+                e = error(r, name)
+                if e:
+                    ax.loglog(r["wall_s"], e, marker, color=colours(k), ms=7,
+                              label=f"{label(method)}" if name == "K" else None,
+                              mfc="none" if name == "G" else colours(k))
+        if "global" in mine:
+            ax.axvline(mine["global"]["wall_s"], color="k", ls="--", lw=1)
+            ax.text(mine["global"]["wall_s"], 1e-4, " global solve", rotation=90,
+                    va="bottom", fontsize=8)
+        ax.set_title(packing.replace("packing_", "").replace("_N", ", N = "))
+        ax.set_xlabel("whole-process wall time [s] (2 ranks)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("relative error against the global solve\n(filled: K, open: G)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 0.88, 1))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    print(f"wrote {out}")
+    if args.growth:
+        growth_plot(rows, out.with_name(out.stem + "_growth.png"), plt, colours)
+    print(summary_tables(rows, args.ranks))
+
+
+def nodes_of(row):
+    return row.get("particles") or 0
+
+
+def growth_plot(rows, path, plt, colours):
+    """Whole-process time against N per method, G408 tilings, 2 ranks."""
+    sel = [r for r in rows if r["packing"] == "packing_G408_N50000" and r["ranks"] == 2]
+    fig, ax = plt.subplots(figsize=(6.5, 4.6))
+    for k, method in enumerate(["global", "mean_field", "m1", "m2", "m3", "m4", "m5"]):
+        pts = sorted((nodes_of(r), r["wall_s"]) for r in sel if r["method"] == method)
+        if len(pts) < 2:
+            continue
+        n, t = np.array(pts, dtype=float).T
+        slope = np.polyfit(np.log(n), np.log(t), 1)[0]
+        ax.loglog(n, t, "o-", color="k" if method == "global" else colours(k),
+                  label=f"{label(method)} (N^{slope:.2f})")
+    ax.set_xlabel("disks N (G408 tiled k x k)")
+    ax.set_ylabel("whole-process wall time [s] (2 ranks)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    print(f"wrote {path}")
+
+
+def summary_tables(rows, ranks):
+    out = []
+    single = [r for r in rows if r["tile"] in (1, [1, 1]) and r["ranks"] == ranks]
+    for packing in sorted({r["packing"] for r in single}):
+        out.append(f"\n{packing}, {ranks} ranks: method | wall s | peak MB/rank | "
+                   "err K stress | err G stress | err K energy | err G energy")
+        for r in sorted((r for r in single if r["packing"] == packing),
+                        key=lambda r: (r["method"] != "global", r["method"])):
+            errs = " | ".join(f"{100 * error(r, n, p):.2f} %" if error(r, n, p) is not None
+                              else "" for p in ("stress", "energy") for n in ("K", "G"))
+            out.append(f"{label(r['method'])} | {r['wall_s']:.2f} | "
+                       f"{r.get('peak_rss_mb') or 0:.0f} | {errs}")
+    return "\n".join(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
+    plot = sub.add_parser("plot")
+    plot.add_argument("files", nargs="+")
+    plot.add_argument("--out", default=str(ROOT / "docs" / "trade.png"))
+    plot.add_argument("--ranks", type=int, default=2)
+    plot.add_argument("--growth", action="store_true", help="also the time-against-N plot")
     for name in ("trade", "pair", "solvers", "startup"):
         p = sub.add_parser(name)
         p.add_argument("--json", help="append JSON lines here")
@@ -283,8 +396,8 @@ def main(argv=None):
     startup.add_argument("--ranks", type=int, default=2)
     startup.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args(argv)
-    {"trade": cmd_trade, "pair": cmd_pair, "solvers": cmd_solvers,
-     "startup": cmd_startup}[args.command](args)
+    {"trade": cmd_trade, "pair": cmd_pair, "solvers": cmd_solvers, "startup": cmd_startup,
+     "plot": cmd_plot}[args.command](args)
 
 
 if __name__ == "__main__":
