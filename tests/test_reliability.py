@@ -348,3 +348,31 @@ def test_two_ranks_end_with_one_message_and_non_zero_status(tmp_path, case, expe
     mine = [line for line in out.stderr.splitlines() if line.startswith("granfem: error")]
     assert len(mine) == 1 and expected in mine[0], out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_an_error_met_by_one_rank_aborts_the_whole_job(capsys):
+    """A non-collective error (met by one rank only) ends every rank through MPI_Abort after
+    its message; a collective one is printed once (rank 0) and returns status 1."""
+    from granfem.cli import fail
+
+    class FakeComm:
+        def __init__(self, rank, size):
+            self.rank, self.size, self.aborted = rank, size, None
+
+        def Get_rank(self):
+            return self.rank
+
+        def Get_size(self):
+            return self.size
+
+        def Abort(self, code):
+            self.aborted = code
+
+    comm = FakeComm(1, 2)
+    assert fail(comm, "granfem: error: x", collective=False) == 1
+    assert comm.aborted == 1 and "[rank 1] granfem: error: x" in capsys.readouterr().err
+    comm = FakeComm(1, 2)
+    assert fail(comm, "granfem: error: y", collective=True) == 1
+    assert comm.aborted is None and capsys.readouterr().err == ""  # rank 0 prints it
+    comm = FakeComm(0, 1)
+    assert fail(comm, "granfem: error: z", collective=False) == 1 and comm.aborted is None
