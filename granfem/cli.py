@@ -28,10 +28,12 @@ PETSc options (command line; they win over [solver] options and the defaults):
   A KSP that does not converge is an error. Other PETSc options (-log_view, ...) work too.
 
 outputs (in [output] dir): results.csv (one row per kt_over_kn, method, order, predictor,
-stiffness; K, G, Y in units of kn), results.json (the same with tensors, residuals and
-run metadata), scene.resolved.toml, and XDMF + HDF5 fields of each global solve.
-Run again with the same scene to resume after the last finished kt_over_kn (--fresh
-recomputes everything). Exit status is non-zero on any error.
+stiffness; K, G, Y in units of kn; errors against the exact solve where it ran), results.json
+(the same with tensors, residuals, diagnostics, what was modelled and skipped, and the
+run's time from its process start by phase), scene.resolved.toml, and with output.xdmf the
+XDMF + HDF5 fields. Run again with the same scene to resume (finished ratios are reused);
+--fresh recomputes and moves another scene's results aside. Exit status 1 on any error,
+with one line naming the file and the key.
 """
 
 
