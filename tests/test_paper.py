@@ -102,6 +102,20 @@ def test_every_figure_and_table_is_written(quick):
     assert "(8 %)" in text and "(38 %)" in text and "(~40)" in text  # the paper's beside ours
 
 
+def test_fig5_counts_are_the_records_n_avg(quick):
+    """Fig. 5 counts N_avg(m) from the neighbourhoods of the whole network; the orders scenes'
+    sub-assembly records carry the same mean in their diagnostics (m = 1-8 at 2,000 disks)."""
+    out, summary = quick
+    for name in ("G353_N2000", "G408_N2000", "G429_N2000"):
+        records = json.loads((out / "runs" / f"orders_{name}" / "results.json").read_text())
+        n_avg = {r["order"]: r["diagnostics"]["N_avg"] for r in records["records"]
+                 if r["method"] == "subassembly" and r["stiffness"] == "local"}
+        assert sorted(n_avg) == list(range(1, 9))
+        for m, value in n_avg.items():
+            np.testing.assert_allclose(value, summary["subassembly_size"][name]["N_avg"][str(m)],
+                                       rtol=1e-12)
+
+
 def test_numbers_match_the_references(quick):
     _, summary = quick
     reference = json.loads(REFERENCE.read_text())
