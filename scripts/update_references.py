@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from granfem import scene as scenes  # noqa: E402
 from granfem.study import run  # noqa: E402
 
-REFERENCE = ROOT / "tests" / "reference" / "scenes.json"
+REFERENCE = ROOT / "tests" / "data" / "scenes_reference.json"
 KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
 
 

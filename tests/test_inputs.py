@@ -1,5 +1,5 @@
 """Every scene shipped in inputs/ runs (demos are tests) and gives its stored reference
-moduli (tests/reference/scenes.json, written by scripts/update_references.py); the
+moduli (tests/data/scenes_reference.json, written by scripts/update_references.py); the
 50,000-disk scenes run under -m paper."""
 
 import json
@@ -12,7 +12,7 @@ from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = sorted((ROOT / "inputs").glob("*.toml"))
-REFERENCE = json.loads((ROOT / "tests" / "reference" / "scenes.json").read_text())
+REFERENCE = json.loads((ROOT / "tests" / "data" / "scenes_reference.json").read_text())
 KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
 # Same model, same packing: the numbers agree to round-off (1 rank against 2: ~1e-14);
 # mechanisms' zero moduli are exactly zero on both sides.
