@@ -350,17 +350,64 @@ def growth_plot(rows, path, plt, colours):
 
 
 def summary_tables(rows, ranks):
+    """Markdown: per packing (N = 50,000) the methods' time, memory and errors; then, from
+    the G408 tilings, the growth exponents, the crossover N of each order against the
+    global solve, the cheapest method for a target error at each N, and memory per disk."""
     out = []
     single = [r for r in rows if r["tile"] in (1, [1, 1]) and r["ranks"] == ranks]
     for packing in sorted({r["packing"] for r in single}):
-        out.append(f"\n{packing}, {ranks} ranks: method | wall s | peak MB/rank | "
-                   "err K stress | err G stress | err K energy | err G energy")
+        out += [f"\n**{packing}**, {ranks} ranks, whole process:\n",
+                "| method | wall s | peak MB per rank | err K stress | err G stress | "
+                "err K energy | err G energy |", "|---|---|---|---|---|---|---|"]
         for r in sorted((r for r in single if r["packing"] == packing),
                         key=lambda r: (r["method"] != "global", r["method"])):
             errs = " | ".join(f"{100 * error(r, n, p):.2f} %" if error(r, n, p) is not None
                               else "" for p in ("stress", "energy") for n in ("K", "G"))
-            out.append(f"{label(r['method'])} | {r['wall_s']:.2f} | "
-                       f"{r.get('peak_rss_mb') or 0:.0f} | {errs}")
+            out.append(f"| {label(r['method'])} | {r['wall_s']:.2f} | "
+                       f"{r.get('peak_rss_mb') or 0:.0f} | {errs} |")
+    growth = [r for r in rows if r["packing"] == "packing_G408_N50000" and r["ranks"] == 2]
+    by = {}
+    for r in growth:
+        by.setdefault(r["method"], {})[nodes_of(r)] = r
+    if "global" not in by or len(by["global"]) < 2:
+        return "\n".join(out)
+    sizes = sorted(by["global"])
+    out += ["\n**G408 tiled (2 ranks): whole-process seconds by N, growth exponent, "
+            "crossover against the global solve**\n",
+            "| method | " + " | ".join(f"N = {n:,}" for n in sizes) +
+            " | exponent | faster than global from N = | peak MB per 1000 disks (largest N) |",
+            "|---|" + "---|" * (len(sizes) + 3)]
+    for method in ["global", "mean_field"] + [f"m{k}" for k in range(1, 9)]:
+        if method not in by:
+            continue
+        pts = [(n, by[method][n]["wall_s"]) for n in sizes if n in by[method]]
+        slope = (np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
+                 if len(pts) > 1 else float("nan"))
+        cross = next((n for n, t in pts if t < by["global"][n]["wall_s"]), None)
+        biggest = by[method][pts[-1][0]]
+        cells = " | ".join(f"{by[method][n]['wall_s']:.1f}" if n in by[method] else ""
+                           for n in sizes)
+        out.append(f"| {label(method)} | {cells} | {slope:.2f} | "
+                   f"{'-' if method == 'global' else (f'{cross:,}' if cross else 'never')} | "
+                   f"{1000 * (biggest.get('peak_rss_mb') or 0) / pts[-1][0]:.1f} |")
+    errors = {r["method"]: r for r in single if r["packing"] == "packing_G408_N50000"}
+    out += ["\n**Cheapest method for a target error (stress-based; errors of the untiled "
+            "G408, which tiling keeps), 2 ranks**\n",
+            "| N | target | K: method, s | G: method, s |", "|---|---|---|---|"]
+    for n in sizes:
+        for target in (0.01, 0.02, 0.05, 0.10):
+            cells = []
+            for name in ("K", "G"):
+                best = None
+                for method, rec in by.items():
+                    if n not in rec:
+                        continue
+                    e = 0.0 if method == "global" else error(errors.get(method, {}), name)
+                    if e is not None and e <= target and (best is None or
+                                                          rec[n]["wall_s"] < best[1]):
+                        best = (method, rec[n]["wall_s"])
+                cells.append(f"{label(best[0])}, {best[1]:.1f}" if best else "")
+            out.append(f"| {n:,} | {100 * target:.0f} % | {cells[0]} | {cells[1]} |")
     return "\n".join(out)
 
 
