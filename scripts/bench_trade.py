@@ -54,6 +54,8 @@ SOLVERS = {  # name -> (PETSc options without the prefix, ranks it runs on)
     "mumps-lu": ({"pc_type": "lu"}, (1, 2)),
     "superlu_dist-lu": ({"pc_type": "lu", "pc_factor_mat_solver_type": "superlu_dist"},
                         (1, 2)),
+    "cholmod-cholesky": ({"pc_type": "cholesky", "pc_factor_mat_solver_type": "cholmod"},
+                         (1,)),
     "umfpack-lu": ({"pc_type": "lu", "pc_factor_mat_solver_type": "umfpack"}, (1,)),
     "petsc-cholesky": ({"pc_type": "cholesky", "pc_factor_mat_solver_type": "petsc"}, (1,)),
     "cg-gamg": ({"ksp_type": "cg", "pc_type": "gamg", "pc_gamg_agg_nsmooths": 1,

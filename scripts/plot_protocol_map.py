@@ -76,9 +76,9 @@ def plot(groups, png):
             ax.errorbar(e[0], g[0], xerr=[[e[0] - e[1]], [e[2] - e[0]]],
                         yerr=[[g[0] - g[1]], [g[2] - g[0]]], fmt="o", color=c, mfc=face,
                         ms=6, capsize=2, label=label if face != "none" else None)
-    for text, eta, gamma in PAPER:
-        ax.plot(eta, gamma, "k*", ms=14)
-        ax.annotate(text, (eta, gamma), textcoords="offset points", xytext=(6, -12), fontsize=8)
+    for text, eta, z in PAPER:
+        ax.plot(eta, z, "k*", ms=14)
+        ax.annotate(text, (eta, z), textcoords="offset points", xytext=(6, -12), fontsize=8)
     ax.set_xlabel("packing fraction η (filled: all disks; open: disks with contacts)")
     ax.set_ylabel("coordination Γ (after rattlers and filtering)")
     ax.grid(alpha=0.3)

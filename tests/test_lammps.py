@@ -11,15 +11,15 @@ from granfem.packing.generate import generate, packing_statistics  # noqa: E402
 from granfem.packing.io import read_packing, write_packing  # noqa: E402
 
 
-@pytest.mark.parametrize("preset, gamma", [("G429", 4.29), ("G353", 3.53)])
-def test_lammps_engine_small_packing(preset, gamma, comm, shared_tmp):
+@pytest.mark.parametrize("preset, coordination", [("G429", 4.29), ("G353", 3.53)])
+def test_lammps_engine_small_packing(preset, coordination, comm, shared_tmp):
     packing = generate({"preset": preset, "n": 300, "seed": 3, "engine": "lammps"},
                        progress=False, comm=comm)
     a = packing.attrs
     assert a["generator"] == "granfem.packing.lammps" and a["lammps_ranks"] == comm.size
     assert a["stat_residual"] <= 1e-6  # Section 4, from the forces LAMMPS wrote
     assert abs(a["stat_pressure"] / a["params"]["pressure"] - 1) <= a["params"]["p_tol"]
-    assert abs(a["stat_coordination"] - gamma) <= 0.15  # 300 disks: a wide band
+    assert abs(a["stat_coordination"] - coordination) <= 0.15  # 300 disks: a wide band
     fn, ft, mu = packing.extra["fn"], packing.extra["ft"], a["params"]["mu"]
     assert np.all(fn > 0) and np.all(np.abs(ft) <= (mu * (1 + 1e-9) + 1e-12) * fn)
     # LAMMPS's contact list (dump local, cutoff radius) is the overlap's, pair for pair

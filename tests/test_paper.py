@@ -142,8 +142,8 @@ def test_the_papers_physics(quick):
     the G408 moduli at kt = 0 are JAX-MD's."""
     _, summary = quick
     for name, s in summary["stiffness"].items():
-        gamma = summary["packings"][name]["coordination"]
-        if gamma < 4:
+        coordination = summary["packings"][name]["coordination"]
+        if coordination < 4:
             assert abs(s["K_slope"] - 1) < 0.05 and abs(s["G_slope"] - 1) < 0.05, name
             assert s["K"]["at_0"] == 0.0 and s["kt0_floppy_modes_exact"] > 0
         else:

@@ -93,8 +93,8 @@ def slope(exact, quantity, low=1e-6, high=1e-3):
 def test_shipped_packings_from_kt_zero_to_1e4(shared_tmp, name):
     records, meta = study(shared_tmp, ROOT / "inputs" / f"packing_{name}_N2000.h5", RATIOS)
     exact = check_extremes(records, meta)
-    gamma = meta["packing"]["coordination"]
-    if gamma < 4:  # a mechanism without tangential springs, counted exactly
+    coordination = meta["packing"]["coordination"]
+    if coordination < 4:  # a mechanism without tangential springs, counted exactly
         assert exact[0.0]["K"] == exact[0.0]["G"] == 0.0
         assert exact[0.0]["floppy_modes_exact"] == exact[0.0]["maxwell_floppy_modes"] > 0
         np.testing.assert_allclose(exact[1e-6]["K"] / exact[1e-8]["K"], 100.0, rtol=2e-3)

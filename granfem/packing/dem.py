@@ -26,10 +26,16 @@ from numba import njit
 
 from granfem.model.equilibrium import residual
 from granfem.packing.dem_forces import _forces
-from granfem.packing.dem_parallel import blocks, forces_blocked, kick_fire_blocked, move_blocked
+from granfem.packing.dem_parallel import (
+    blocks,
+    fire_velocities,
+    forces_blocked,
+    kick_fire_blocked,
+    move_blocked,
+)
 from granfem.packing.equilibrium_kernels import residual_parts, section4_residual
 from granfem.packing.fire import FireAction, FireParams, fire_mixing, fire_state, fire_update
-from granfem.packing.neighbours import _wrap, _wrap_one, neighbour_pairs
+from granfem.packing.neighbours import _wrap, _wrap_one, drift, neighbour_pairs
 
 
 class Damping(IntEnum):
@@ -87,13 +93,7 @@ def _move(x, v, disp, box, edot, dt):
     scale_box = edot[0] != 0.0 or edot[1] != 0.0
     dmax = 0.0
     for i in range(n):
-        dxi = v[i, 0] * dt
-        dyi = v[i, 1] * dt
-        x[i, 0] += dxi
-        x[i, 1] += dyi
-        disp[i, 0] += dxi
-        disp[i, 1] += dyi
-        d = disp[i, 0] ** 2 + disp[i, 1] ** 2
+        d = drift(x, v, disp, i, dt)
         if d > dmax:
             dmax = d
         if not scale_box:
@@ -162,18 +162,8 @@ def _kick_fire(v, w, r, m, inertia, F, T, dt, rotations, fire, fire_params):
             vv += v[i, 0] ** 2 + v[i, 1] ** 2
             ff += F[i, 0] ** 2 + F[i, 1] ** 2
     action, a = fire_update(fire, fire_params, pw)
-    if action == FireAction.MIX:
-        sc = fire_mixing(a, vv, ff)
-        for i in range(n):
-            v[i, 0] = (1.0 - a) * v[i, 0] + sc * F[i, 0]
-            v[i, 1] = (1.0 - a) * v[i, 1] + sc * F[i, 1]
-            if rotations:
-                w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
-    elif action == FireAction.STOP:
-        for i in range(n):
-            v[i, 0] = 0.0
-            v[i, 1] = 0.0
-            w[i] = 0.0
+    sc = fire_mixing(a, vv, ff) if action == FireAction.MIX else 0.0
+    fire_velocities(v, w, r, F, T, action, a, sc, rotations, 0, n)
     return fire[0].dt
 
 

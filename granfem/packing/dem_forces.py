@@ -47,10 +47,7 @@ def _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_u
 def _central_forces(x, r, box, pi, pj, kn, F, fn_out, sig):
     """Frictionless, undamped forces without a branch on the overlap (fn = kn max(delta, 0));
     the velocities, tangential springs and moments are left alone."""
-    s00 = 0.0
-    s01 = 0.0
-    s10 = 0.0
-    s11 = 0.0
+    _zero_stress(sig)
     nc = 0
     for k in range(pi.shape[0]):
         i = pi[k]
@@ -64,16 +61,10 @@ def _central_forces(x, r, box, pi, pj, kn, F, fn_out, sig):
         fx = -c * dx
         fy = -c * dy
         fn_out[k] = fn
-        F[i, 0] += fx
-        F[i, 1] += fy
-        F[j, 0] -= fx
-        F[j, 1] -= fy
-        s00 += fx * dx
-        s01 += fx * dy
-        s10 += fy * dx
-        s11 += fy * dy
+        add_pair_force(F, i, j, fx, fy)
+        add_pair_stress(sig, fx, fy, dx, dy)
         nc += delta > 0.0
-    _store_stress(sig, s00, s01, s10, s11, box)
+    _divide_by_area(sig, box)
     return nc
 
 
@@ -81,75 +72,103 @@ def _central_forces(x, r, box, pi, pj, kn, F, fn_out, sig):
 def _frictional_forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
                        F, T, fn_out, ft_out, sig):
     """Linear springs with Coulomb friction and optional viscous normal damping."""
-    s00 = 0.0
-    s01 = 0.0
-    s10 = 0.0
-    s11 = 0.0
+    _zero_stress(sig)
     nc = 0
     for k in range(pi.shape[0]):
-        i = pi[k]
-        j = pj[k]
-        dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
-        dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
-        rs = r[i] + r[j]
-        d2 = dx * dx + dy * dy
-        if d2 >= rs * rs:
-            ut[k] = 0.0
-            fn_out[k] = 0.0
-            ft_out[k] = 0.0
-            continue
-        d = math.sqrt(d2)
-        n0 = dx / d
-        n1 = dy / d
-        t0 = -n1
-        t1 = n0
-        delta = rs - d
-        rv0 = v[j, 0] - v[i, 0] + edot[0] * dx
-        rv1 = v[j, 1] - v[i, 1] + edot[1] * dy
-        fn = kn * delta
-        if zeta > 0.0:
-            vn = rv0 * n0 + rv1 * n1
-            meff = m[i] * m[j] / (m[i] + m[j])
-            fn -= 2.0 * zeta * math.sqrt(kn * meff) * vn
-        if fn < 0.0:
-            fn = 0.0
-        ft = 0.0
-        if kt > 0.0:
-            if update_ut:
-                vt = rv0 * t0 + rv1 * t1 - (r[i] * w[i] + r[j] * w[j])
-                ut[k] += vt * dt
-            ft = kt * ut[k]
-            lim = mu * fn
-            if ft > lim:
-                ft = lim
-                ut[k] = ft / kt
-            elif ft < -lim:
-                ft = -lim
-                ut[k] = ft / kt
-        fn_out[k] = fn
-        ft_out[k] = ft
-        fx = -fn * n0 + ft * t0
-        fy = -fn * n1 + ft * t1
-        F[i, 0] += fx
-        F[i, 1] += fy
-        F[j, 0] -= fx
-        F[j, 1] -= fy
-        T[i] += r[i] * ft
-        T[j] += r[j] * ft
-        s00 += fx * dx
-        s01 += fx * dy
-        s10 += fy * dx
-        s11 += fy * dy
-        nc += 1
-    _store_stress(sig, s00, s01, s10, s11, box)
+        touching, fx, fy, ft, dx, dy = pair_force(k, x, v, w, r, m, box, edot, pi, pj, ut, kn,
+                                                  kt, mu, zeta, dt, update_ut, fn_out, ft_out)
+        if touching:
+            add_contact(F, T, sig, r, pi[k], pj[k], fx, fy, ft, dx, dy)
+            nc += 1
+    _divide_by_area(sig, box)
     return nc
 
 
 @njit(cache=True, inline="always")
-def _store_stress(sig, s00, s01, s10, s11, box):
+def pair_force(k, x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
+               fn_out, ft_out):
+    """The contact law of the module docstring for pair k of the Verlet list (also the
+    frictionless one with kt = 0): stores its fn, ft (and updates its spring ut); returns
+    (touching, fx, fy, ft, dx, dy), the force on i and the branch vector."""
+    i = pi[k]
+    j = pj[k]
+    dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+    dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
+    rs = r[i] + r[j]
+    d2 = dx * dx + dy * dy
+    if d2 >= rs * rs:
+        ut[k] = 0.0
+        fn_out[k] = 0.0
+        ft_out[k] = 0.0
+        return False, 0.0, 0.0, 0.0, dx, dy
+    d = math.sqrt(d2)
+    n0 = dx / d
+    n1 = dy / d
+    t0 = -n1
+    t1 = n0
+    fn = kn * (rs - d)
+    rv0 = v[j, 0] - v[i, 0] + edot[0] * dx
+    rv1 = v[j, 1] - v[i, 1] + edot[1] * dy
+    if zeta > 0.0:
+        meff = m[i] * m[j] / (m[i] + m[j])
+        fn -= 2.0 * zeta * math.sqrt(kn * meff) * (rv0 * n0 + rv1 * n1)
+    if fn < 0.0:
+        fn = 0.0
+    ft = 0.0
+    if kt > 0.0:
+        if update_ut:
+            ut[k] += (rv0 * t0 + rv1 * t1 - (r[i] * w[i] + r[j] * w[j])) * dt
+        ft = kt * ut[k]
+        lim = mu * fn
+        if ft > lim:
+            ft = lim
+            ut[k] = ft / kt
+        elif ft < -lim:
+            ft = -lim
+            ut[k] = ft / kt
+    fn_out[k] = fn
+    ft_out[k] = ft
+    return True, -fn * n0 + ft * t0, -fn * n1 + ft * t1, ft, dx, dy
+
+
+@njit(cache=True, inline="always")
+def add_contact(F, T, sig, r, i, j, fx, fy, ft, dx, dy):
+    """A touching pair's force f (on i; -f on j), moments r ft and stress f_a l_b."""
+    add_pair_force(F, i, j, fx, fy)
+    T[i] += r[i] * ft
+    T[j] += r[j] * ft
+    add_pair_stress(sig, fx, fy, dx, dy)
+
+
+@njit(cache=True, inline="always")
+def add_pair_force(F, i, j, fx, fy):
+    """Newton's third law: f on i, -f on j."""
+    F[i, 0] += fx
+    F[i, 1] += fy
+    F[j, 0] -= fx
+    F[j, 1] -= fy
+
+
+@njit(cache=True, inline="always")
+def add_pair_stress(sig, fx, fy, dx, dy):
+    """One contact's f_a l_b, summed into sig (Eq. 2 before the division by the area)."""
+    sig[0, 0] += fx * dx
+    sig[0, 1] += fx * dy
+    sig[1, 0] += fy * dx
+    sig[1, 1] += fy * dy
+
+
+@njit(cache=True, inline="always")
+def _zero_stress(sig):
+    for a in range(2):
+        for b in range(2):
+            sig[a, b] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _divide_by_area(sig, box):
     """Eq. 2: sigma_ab = (1/A) sum_c f_a l_b."""
     area = box[0] * box[1]
-    sig[0, 0] = s00 / area
-    sig[0, 1] = s01 / area
-    sig[1, 0] = s10 / area
-    sig[1, 1] = s11 / area
+    for a in range(2):
+        for b in range(2):
+            sig[a, b] /= area

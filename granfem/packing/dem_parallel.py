@@ -10,64 +10,17 @@ floating-point sums differs).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
+from granfem.packing.dem_forces import add_contact, pair_force
 from granfem.packing.fire import FireAction, fire_mixing, fire_update
-from granfem.packing.neighbours import _nearest_image, _wrap_one
+from granfem.packing.neighbours import _wrap_one, drift
 
 
 def blocks(n: int, nb: int) -> np.ndarray:
     """Boundaries (nb + 1,) of nb contiguous, nearly equal ranges of 0..n."""
     return np.linspace(0, n, nb + 1).round().astype(np.int64)
-
-
-@njit(cache=True, inline="always")
-def _pair(k, x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
-          fn_out, ft_out):
-    """One pair of the contact law of :func:`granfem.packing.dem_forces._frictional_forces`
-    (also the frictionless one with kt = 0): (touching, fx, fy, ft, dx, dy)."""
-    i = pi[k]
-    j = pj[k]
-    dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
-    dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
-    rs = r[i] + r[j]
-    d2 = dx * dx + dy * dy
-    if d2 >= rs * rs:
-        ut[k] = 0.0
-        fn_out[k] = 0.0
-        ft_out[k] = 0.0
-        return False, 0.0, 0.0, 0.0, dx, dy
-    d = math.sqrt(d2)
-    n0 = dx / d
-    n1 = dy / d
-    t0 = -n1
-    t1 = n0
-    fn = kn * (rs - d)
-    rv0 = v[j, 0] - v[i, 0] + edot[0] * dx
-    rv1 = v[j, 1] - v[i, 1] + edot[1] * dy
-    if zeta > 0.0:
-        meff = m[i] * m[j] / (m[i] + m[j])
-        fn -= 2.0 * zeta * math.sqrt(kn * meff) * (rv0 * n0 + rv1 * n1)
-    if fn < 0.0:
-        fn = 0.0
-    ft = 0.0
-    if kt > 0.0:
-        if update_ut:
-            ut[k] += (rv0 * t0 + rv1 * t1 - (r[i] * w[i] + r[j] * w[j])) * dt
-        ft = kt * ut[k]
-        lim = mu * fn
-        if ft > lim:
-            ft = lim
-            ut[k] = ft / kt
-        elif ft < -lim:
-            ft = -lim
-            ut[k] = ft / kt
-    fn_out[k] = fn
-    ft_out[k] = ft
-    return True, -fn * n0 + ft * t0, -fn * n1 + ft * t1, ft, dx, dy
 
 
 @njit(cache=True, parallel=True)
@@ -79,36 +32,25 @@ def forces_blocked(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, u
     nb = pair_blocks.shape[0] - 1
     n = x.shape[0]
     for b in prange(nb):
+        Fb = Fp[b]
+        Tb = Tp[b]
         for i in range(n):
-            Fp[b, i, 0] = 0.0
-            Fp[b, i, 1] = 0.0
-            Tp[b, i] = 0.0
-        s00 = 0.0
-        s01 = 0.0
-        s10 = 0.0
-        s11 = 0.0
+            Fb[i, 0] = 0.0
+            Fb[i, 1] = 0.0
+            Tb[i] = 0.0
+        sb = np.zeros((2, 2))
         nc = 0
         for k in range(pair_blocks[b], pair_blocks[b + 1]):
-            touching, fx, fy, ft, dx, dy = _pair(k, x, v, w, r, m, box, edot, pi, pj, ut, kn,
-                                                 kt, mu, zeta, dt, update_ut, fn_out, ft_out)
+            touching, fx, fy, ft, dx, dy = pair_force(k, x, v, w, r, m, box, edot, pi, pj, ut,
+                                                      kn, kt, mu, zeta, dt, update_ut, fn_out,
+                                                      ft_out)
             if touching:
-                i = pi[k]
-                j = pj[k]
-                Fp[b, i, 0] += fx
-                Fp[b, i, 1] += fy
-                Fp[b, j, 0] -= fx
-                Fp[b, j, 1] -= fy
-                Tp[b, i] += r[i] * ft
-                Tp[b, j] += r[j] * ft
-                s00 += fx * dx
-                s01 += fx * dy
-                s10 += fy * dx
-                s11 += fy * dy
+                add_contact(Fb, Tb, sb, r, pi[k], pj[k], fx, fy, ft, dx, dy)
                 nc += 1
-        sp[b, 0] = s00
-        sp[b, 1] = s01
-        sp[b, 2] = s10
-        sp[b, 3] = s11
+        sp[b, 0] = sb[0, 0]
+        sp[b, 1] = sb[0, 1]
+        sp[b, 2] = sb[1, 0]
+        sp[b, 3] = sb[1, 1]
         sp[b, 4] = nc
     for i in prange(n):
         f0 = 0.0
@@ -143,13 +85,7 @@ def move_blocked(x, v, disp, box, edot, dt, particle_blocks, scratch):
     for b in prange(nb):
         dmax = 0.0
         for i in range(particle_blocks[b], particle_blocks[b + 1]):
-            dxi = v[i, 0] * dt
-            dyi = v[i, 1] * dt
-            x[i, 0] += dxi
-            x[i, 1] += dyi
-            disp[i, 0] += dxi
-            disp[i, 1] += dyi
-            d = disp[i, 0] ** 2 + disp[i, 1] ** 2
+            d = drift(x, v, disp, i, dt)
             if d > dmax:
                 dmax = d
             if scale_box:
@@ -196,18 +132,27 @@ def kick_fire_blocked(v, w, r, m, inertia, F, T, dt, rotations, fire, fire_param
         vv += scratch[b, 1]
         ff += scratch[b, 2]
     action, a = fire_update(fire, fire_params, pw)
-    if action == FireAction.MIX:
-        sc = fire_mixing(a, vv, ff)
+    sc = fire_mixing(a, vv, ff) if action == FireAction.MIX else 0.0
+    if action != FireAction.KEEP:
         for b in prange(nb):
-            for i in range(particle_blocks[b], particle_blocks[b + 1]):
-                v[i, 0] = (1.0 - a) * v[i, 0] + sc * F[i, 0]
-                v[i, 1] = (1.0 - a) * v[i, 1] + sc * F[i, 1]
-                if rotations:
-                    w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
-    elif action == FireAction.STOP:
-        for b in prange(nb):
-            for i in range(particle_blocks[b], particle_blocks[b + 1]):
-                v[i, 0] = 0.0
-                v[i, 1] = 0.0
-                w[i] = 0.0
+            fire_velocities(v, w, r, F, T, action, a, sc, rotations, particle_blocks[b],
+                            particle_blocks[b + 1])
     return fire[0].dt
+
+
+@njit(cache=True, inline="always")
+def fire_velocities(v, w, r, F, T, action, a, sc, rotations, lo, hi):
+    """FIRE's velocity update of particles lo..hi-1 after :func:`fire_update`: on
+    :data:`FireAction.MIX` ``v <- (1 - a) v + sc F`` (and the spins, in the metric of the
+    kick, when ``rotations``), on :data:`FireAction.STOP` all at rest."""
+    if action == FireAction.MIX:
+        for i in range(lo, hi):
+            v[i, 0] = (1.0 - a) * v[i, 0] + sc * F[i, 0]
+            v[i, 1] = (1.0 - a) * v[i, 1] + sc * F[i, 1]
+            if rotations:
+                w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
+    elif action == FireAction.STOP:
+        for i in range(lo, hi):
+            v[i, 0] = 0.0
+            v[i, 1] = 0.0
+            w[i] = 0.0

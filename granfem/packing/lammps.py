@@ -280,10 +280,10 @@ class LammpsDEM:
         if damping == "fire" and self.kt == 0.0:
             return self._minimize(nsteps, check_every, stop_ratio, stop_p_min)
         cmd = self.lmp.command
-        gamma = ((alpha if damping == "local" else RELAX_DAMPING)
-                 * math.sqrt(self.kn * self.m.mean()))
+        viscous = ((alpha if damping == "local" else RELAX_DAMPING)
+                   * math.sqrt(self.kn * self.m.mean()))
         if damping != "none":
-            cmd(f"fix damp all viscous {gamma!r}")
+            cmd(f"fix damp all viscous {viscous!r}")
         if servo == "rate":
             cmd(f"fix box all deform 1 x trate {edot[0]!r} y trate {edot[1]!r} remap x")
         chunk = max(check_every, CHECK_STEPS) if check_every > 0 else nsteps
@@ -298,7 +298,7 @@ class LammpsDEM:
                 done += k
                 self.steps += k
                 if check_every > 0:
-                    if damped and max(self.residual(gamma)) <= stop_ratio:
+                    if damped and max(self.residual(viscous)) <= stop_ratio:
                         # the contacts' own residual, without the damping force
                         cmd("unfix damp")
                         damped = False
@@ -308,7 +308,7 @@ class LammpsDEM:
                         self.stop_reason, converged = "converged", True
                         break
                     if not damped and damping != "none":
-                        cmd(f"fix damp all viscous {gamma!r}")
+                        cmd(f"fix damp all viscous {viscous!r}")
                         damped = True
                     if self.pressure < stop_p_min:
                         self.stop_reason = "unjammed"

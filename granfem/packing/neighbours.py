@@ -111,3 +111,16 @@ def neighbour_pairs(x, r, box, cutoff_extra):
     key = pi * len(r) + pj
     order = np.argsort(key, kind="stable")
     return pi[order], pj[order]
+
+
+@njit(cache=True, inline="always")
+def drift(x, v, disp, i, dt):
+    """Particle i moves by v dt (also its displacement since the last rebuild, disp);
+    returns |disp|^2 (the Verlet list is rebuilt when it grows past the skin)."""
+    dxi = v[i, 0] * dt
+    dyi = v[i, 1] * dt
+    x[i, 0] += dxi
+    x[i, 1] += dyi
+    disp[i, 0] += dxi
+    disp[i, 1] += dyi
+    return disp[i, 0] ** 2 + disp[i, 1] ** 2

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from granfem.packing.dem_forces import add_pair_force
 from granfem.packing.equilibrium_kernels import residual_parts, section4_residual
 from granfem.packing.fire import FIRE_STATE, FireAction, FireParams, fire_mixing, fire_update
 from granfem.packing.io import Packing
@@ -53,10 +54,7 @@ def _linear_forces(p, q, n, t, l, R, kn, kt, alpha, rot0, u, om, F, M, fn):
         ft = kt * dt
         f0 = fn[c] * n[c, 0] + ft * t[c, 0]
         f1 = fn[c] * n[c, 1] + ft * t[c, 1]
-        F[a, 0] += f0
-        F[a, 1] += f1
-        F[b, 0] -= f0
-        F[b, 1] -= f1
+        add_pair_force(F, a, b, f0, f1)
         M[a] += R[a] * ft
         M[b] += R[b] * ft
 

@@ -113,23 +113,23 @@ def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
     sizes = {name: packings.subassembly_sizes(path) for name, path in files.items()}
     bounds = {name: packings.force_bound(path) for name, path in files.items()}
     fits = {name: packings.quadratic_fit(v) for name, v in sizes.items()}
-    gammas = {name: s["coordination"] for name, s in stats.items()}
+    coordinations = {name: s["coordination"] for name, s in stats.items()}
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     drawn = [figures.fig3({n: packings.contact_distribution(p) for n, p in files.items()},
                           stats, figs),
-             figures.fig5(sizes, fits, gammas, figs)]
+             figures.fig5(sizes, fits, coordinations, figs)]
     if grouped.get("orders"):
-        drawn += [figures.fig6(grouped["orders"], gammas, figs),
-                  figures.fig8(grouped["orders"], gammas, figs)]
+        drawn += [figures.fig6(grouped["orders"], coordinations, figs),
+                  figures.fig8(grouped["orders"], coordinations, figs)]
     if grouped.get("moduli"):
-        drawn.append(figures.fig7(grouped["moduli"], gammas, figs))
+        drawn.append(figures.fig7(grouped["moduli"], coordinations, figs))
     if grouped.get("stiffness"):
-        drawn += [figures.fig9(grouped["stiffness"], gammas, figs, bounds),
-                  figures.fig10(grouped["stiffness"], gammas, figs)]
+        drawn += [figures.fig9(grouped["stiffness"], coordinations, figs, bounds),
+                  figures.fig10(grouped["stiffness"], coordinations, figs)]
     from granfem.paper import prestressed
 
-    drawn += prestressed.draw(grouped, gammas, figs)
+    drawn += prestressed.draw(grouped, coordinations, figs)
     summary = tables.summary(grouped, stats, structure, sizes, fits, bounds)
     summary["prestress"] = prestressed.summary(grouped)
     csv_dir = out / "tables"

@@ -28,8 +28,8 @@ def colour(i: int) -> str:
     return PACKING_COLOURS[i % len(PACKING_COLOURS)]
 
 
-def title(packing: str, gamma: float | None) -> str:
-    return f"{packing}  (Γ = {gamma:.2f})" if gamma is not None else packing
+def title(packing: str, coordination: float | None) -> str:
+    return f"{packing}  (Γ = {coordination:.2f})" if coordination is not None else packing
 
 
 def _save(fig, out: Path, name: str, legend_handles=None, legend_cols: int = 4) -> Path:
@@ -93,14 +93,14 @@ def fig3(distributions: dict, stats: dict, out: Path) -> Path:
                  fig.axes[0].get_legend_handles_labels(), 2)
 
 
-def fig5(sizes: dict, fits: dict, gammas: dict, out: Path) -> Path:
+def fig5(sizes: dict, fits: dict, coordinations: dict, out: Path) -> Path:
     """N_avg(m) against m per packing, with the quadratic fit."""
     fig, ax = plt.subplots(figsize=(5.6, 4.0))
     mm = np.linspace(1, 8, 100)
     for i, (name, n_avg) in enumerate(sizes.items()):
         m = np.array(sorted(n_avg))
         ax.plot(m, [n_avg[k] for k in m], MARKERS[i % len(MARKERS)], color=colour(i), mfc="none",
-                label=f"{title(name, gammas.get(name))}")
+                label=f"{title(name, coordinations.get(name))}")
         a, b, c = fits[name]
         ax.plot(mm, np.polyval(fits[name], mm), "-", color=colour(i), lw=0.9,
                 label=f"fit {a:.2f} m² {b:+.2f} m {c:+.2f}")
@@ -111,7 +111,7 @@ def fig5(sizes: dict, fits: dict, gammas: dict, out: Path) -> Path:
     return _save(fig, out, "fig5_subassembly_size.png", ax.get_legend_handles_labels(), 2)
 
 
-def fig6(runs: list[Run], gammas: dict, out: Path, kt: float = 0.5) -> Path:
+def fig6(runs: list[Run], coordinations: dict, out: Path, kt: float = 0.5) -> Path:
     """Energy- and stress-based G against m (m = 0: the uniform strain), exact value."""
     fig, axes = _panels(len(runs))
     for ax, run in zip(axes[0], runs):
@@ -125,13 +125,13 @@ def fig6(runs: list[Run], gammas: dict, out: Path, kt: float = 0.5) -> Path:
         ax.plot([0], [eq21], "x", color="0.3", ms=8, label="uniform strain, Eq. 21 (m = 0)")
         ax.set_xlabel(ORDER_LABEL)
         ax.set_ylabel("G/kn")
-        ax.set_title(f"{title(run.packing, gammas.get(run.packing))}, kt/kn = {kt:g}",
+        ax.set_title(f"{title(run.packing, coordinations.get(run.packing))}, kt/kn = {kt:g}",
                      fontsize=9)
         ax.grid(alpha=0.3)
     return _save(fig, out, "fig6_energy_stress.png", axes[0][0].get_legend_handles_labels(), 4)
 
 
-def fig7(runs: list[Run], gammas: dict, out: Path, orders=(1, 2, 3, 4)) -> Path:
+def fig7(runs: list[Run], coordinations: dict, out: Path, orders=(1, 2, 3, 4)) -> Path:
     """K (top) and G (bottom) against kt/kn: exact, Eq. 21, m = 1-4 (stress-based)."""
     fig, axes = _panels(len(runs), rows=2, height=3.0)
     for col, run in enumerate(runs):
@@ -148,11 +148,11 @@ def fig7(runs: list[Run], gammas: dict, out: Path, orders=(1, 2, 3, 4)) -> Path:
             ax.set_xlim(0, 1.02)
             ax.grid(alpha=0.3)
             if row == 0:
-                ax.set_title(title(run.packing, gammas.get(run.packing)), fontsize=9)
+                ax.set_title(title(run.packing, coordinations.get(run.packing)), fontsize=9)
     return _save(fig, out, "fig7_moduli.png", axes[0][0].get_legend_handles_labels(), 6)
 
 
-def fig8(runs: list[Run], gammas: dict, out: Path, kt: float = 0.5) -> Path:
+def fig8(runs: list[Run], coordinations: dict, out: Path, kt: float = 0.5) -> Path:
     """G against m with the local and the average contact stiffness (Eqs. 16, 24)."""
     runs = [r for r in runs if r.orders(stiffness="average")]
     fig, axes = _panels(max(len(runs), 1))
@@ -167,14 +167,14 @@ def fig8(runs: list[Run], gammas: dict, out: Path, kt: float = 0.5) -> Path:
         ax.axhline(run.value("G", kt, **EXACT), **EXACT_STYLE)
         ax.set_xlabel(ORDER_LABEL)
         ax.set_ylabel("G/kn")
-        ax.set_title(f"{title(run.packing, gammas.get(run.packing))}, kt/kn = {kt:g}",
+        ax.set_title(f"{title(run.packing, coordinations.get(run.packing))}, kt/kn = {kt:g}",
                      fontsize=9)
         ax.grid(alpha=0.3)
     return _save(fig, out, "fig8_average_stiffness.png", axes[0][0].get_legend_handles_labels(),
                  3)
 
 
-def fig9(runs: list[Run], gammas: dict, out: Path, bounds: dict | None = None) -> Path:
+def fig9(runs: list[Run], coordinations: dict, out: Path, bounds: dict | None = None) -> Path:
     """Log-log K and G against kt/kn (exact, Eq. 21), the kt = 0 value as a level, and the
     lower bound on K from the packing's contact forces (granfem.paper.bounds)."""
     fig, axes = _panels(len(runs), rows=2, height=3.0)
@@ -203,7 +203,7 @@ def fig9(runs: list[Run], gammas: dict, out: Path, bounds: dict | None = None) -
             ax.grid(alpha=0.3, which="both")
             _log_ticks(ax)
             if row == 0:
-                ax.set_title(f"{title(run.packing, gammas.get(run.packing))}\n"
+                ax.set_title(f"{title(run.packing, coordinations.get(run.packing))}\n"
                              f"{_fig9_note(run)}", fontsize=8.5)
     handles = {}
     for ax in axes.ravel():
@@ -224,7 +224,7 @@ def _fig9_note(run: Run) -> str:
     return ", ".join(text)
 
 
-def fig10(runs: list[Run], gammas: dict, out: Path) -> Path:
+def fig10(runs: list[Run], coordinations: dict, out: Path) -> Path:
     """G/K of the exact moduli against kt/kn, one curve per packing."""
     fig, ax = plt.subplots(figsize=(5.6, 4.0))
     for i, run in enumerate(runs):
@@ -232,7 +232,7 @@ def fig10(runs: list[Run], gammas: dict, out: Path) -> Path:
         kt, gk = np.array(ratio["kt"]), np.array(ratio["G_over_K"], dtype=float)
         pos = (kt > 0) & np.isfinite(gk)
         ax.semilogx(kt[pos], gk[pos], "-o", ms=3, color=colour(i),
-                    label=title(run.packing, gammas.get(run.packing)))
+                    label=title(run.packing, coordinations.get(run.packing)))
     ax.set_xlabel("kt/kn")
     ax.set_ylabel("G/K (exact)")
     ax.grid(alpha=0.3, which="both")

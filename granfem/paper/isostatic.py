@@ -28,20 +28,21 @@ ROOT = Path(__file__).resolve().parents[2]
 DENSE_MAX_NODES = 5000  # softest modes from dense eigenvalues up to this size
 
 
-def random_cut(packing, gamma: float, seed: int = 0):
+def random_cut(packing, coordination: float, seed: int = 0):
     """The Section 4-filtered network of ``packing`` with contacts removed at random down to
-    coordination ``gamma`` over its particles (rattlers stay in the file as rattlers)."""
+    coordination ``coordination`` over its particles (rattlers stay in the file as rattlers)."""
     from granfem.model.network import build_network
     from granfem.packing.io import Packing
 
     network = build_network(packing)
-    wanted = int(round(gamma * network.n_nodes / 2))
+    wanted = int(round(coordination * network.n_nodes / 2))
     rng = np.random.default_rng(seed)
     keep = network.contact_id[np.sort(rng.choice(network.n_contacts, wanted, replace=False))]
     extra = {k: v[keep] for k, v in packing.extra.items() if len(v) == packing.n_contacts}
     return Packing(box=packing.box.copy(), x=packing.x.copy(), r=packing.r.copy(),
                    contacts=packing.contacts[keep], shift=packing.shift[keep], extra=extra,
-                   attrs={"kind": "random cut", "gamma": gamma, "seed": seed}).validate()
+                   attrs={"kind": "random cut", "coordination": coordination,
+                          "seed": seed}).validate()
 
 
 def networks(n: int) -> list[tuple[str, object, str]]:
@@ -53,14 +54,14 @@ def networks(n: int) -> list[tuple[str, object, str]]:
             for name in ("G408", "G408f", "G429")}
     out = [(name, pk, "the packing (Section 4 filtering)") for name, pk in read.items()]
     for source in ("G429", "G408"):
-        for gamma in (4.08, 4.04, 4.01):
-            if source == "G408" and gamma >= 4.08:
+        for coordination in (4.08, 4.04, 4.01):
+            if source == "G408" and coordination >= 4.08:
                 continue
-            out.append((f"{source} rigid cut to {gamma}",
-                        near_isostatic(read[source], rotations=False, excess=gamma - 4),
+            out.append((f"{source} rigid cut to {coordination}",
+                        near_isostatic(read[source], rotations=False, excess=coordination - 4),
                         "redundant contacts removed at random, rigid at kt = 0"))
-    for gamma in (4.2, 4.08):
-        out.append((f"G429 random cut to {gamma}", random_cut(read["G429"], gamma),
+    for coordination in (4.2, 4.08):
+        out.append((f"G429 random cut to {coordination}", random_cut(read["G429"], coordination),
                     "contacts removed at random"))
     return out
 

@@ -67,7 +67,7 @@ def summary(runs: dict) -> dict:
     return out
 
 
-def draw(runs: dict, gammas: dict, out: Path) -> list[Path]:
+def draw(runs: dict, coordinations: dict, out: Path) -> list[Path]:
     """The three figures (those whose scenes ran)."""
     from granfem.paper import figures
 
@@ -76,12 +76,13 @@ def draw(runs: dict, gammas: dict, out: Path) -> list[Path]:
              for r in runs.get("prestress", [])]
     pairs = [(a, b) for a, b in pairs if b is not None]
     if pairs:
-        drawn += [fig9(pairs, gammas, out, figures), fig10(pairs, gammas, out, figures)]
+        drawn += [fig9(pairs, coordinations, out, figures),
+                  fig10(pairs, coordinations, out, figures)]
     sevens = [(r, matching(runs.get("moduli", []), r.packing))
               for r in runs.get("moduliprestress", [])]
     sevens = [(a, b) for a, b in sevens if b is not None]
     if sevens:
-        drawn.append(fig7(sevens, gammas, out, figures))
+        drawn.append(fig7(sevens, coordinations, out, figures))
     return drawn
 
 
@@ -98,7 +99,7 @@ def _curve(ax, run, quantity, style, label, loglog=True):
                 label="unstable with prestress (negative pivots)")
 
 
-def fig9(pairs, gammas, out, figures) -> Path:
+def fig9(pairs, coordinations, out, figures) -> Path:
     fig, axes = figures._panels(len(pairs), rows=2, height=3.0)
     for col, (with_, without) in enumerate(pairs):
         for row, quantity in enumerate(("K", "G")):
@@ -112,7 +113,7 @@ def fig9(pairs, gammas, out, figures) -> Path:
             ax.grid(alpha=0.3, which="both")
             figures._log_ticks(ax)
             if row == 0:
-                ax.set_title(figures.title(with_.packing, gammas.get(with_.packing)),
+                ax.set_title(figures.title(with_.packing, coordinations.get(with_.packing)),
                              fontsize=9)
     handles = {}
     for ax in axes.ravel():
@@ -122,7 +123,7 @@ def fig9(pairs, gammas, out, figures) -> Path:
                                                           list(handles)), 3)
 
 
-def fig10(pairs, gammas, out, figures) -> Path:
+def fig10(pairs, coordinations, out, figures) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -133,14 +134,14 @@ def fig10(pairs, gammas, out, figures) -> Path:
             stable = np.array([k not in set(unstable_ratios(run)) for k in kt])
             pos = (kt > 0) & np.isfinite(gk) & (gk > 0) & stable
             ax.semilogx(kt[pos], gk[pos], ls, marker=".", color=figures.colour(i),
-                        label=figures.title(run.packing, gammas.get(run.packing)) + label)
+                        label=figures.title(run.packing, coordinations.get(run.packing)) + label)
     ax.set_xlabel("kt/kn")
     ax.set_ylabel("G/K (exact; unstable points left out)")
     ax.grid(alpha=0.3, which="both")
     return figures._save(fig, out, "fig10_prestress.png", ax.get_legend_handles_labels(), 2)
 
 
-def fig7(sevens, gammas, out, figures) -> Path:
+def fig7(sevens, coordinations, out, figures) -> Path:
     fig, axes = figures._panels(len(sevens), rows=2, height=3.0)
     for col, (with_, without) in enumerate(sevens):
         for row, quantity in enumerate(("K", "G")):
@@ -156,7 +157,7 @@ def fig7(sevens, gammas, out, figures) -> Path:
             ax.set_ylabel(f"{quantity}/kn")
             ax.grid(alpha=0.3)
             if row == 0:
-                ax.set_title(figures.title(with_.packing, gammas.get(with_.packing)),
+                ax.set_title(figures.title(with_.packing, coordinations.get(with_.packing)),
                              fontsize=9)
     return figures._save(fig, out, "fig7_prestress.png", axes[0][0].get_legend_handles_labels(),
                          3)
