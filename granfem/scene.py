@@ -240,6 +240,9 @@ def _check_values(src, scene):
 # [solver] options go to the global KSP under the prefix granfem_global_ (the command line
 # stays the user's own and is not checked).
 OPTION_FAMILIES = ("ksp_", "pc_", "mat_")
+# the inner solvers' prefixes (block Jacobi's blocks, multigrid's levels and coarse grid),
+# each followed by an option of the families above: sub_pc_type, mg_levels_ksp_type
+INNER_PREFIXES = ("sub_", "mg_levels_", "mg_coarse_")
 FORBIDDEN_WORDS = ("python", "dll", "options_file", "debugger", "saws", "draw", "socket",
                    "matlab", "glvis", "yaml", "prefix_push", "prefix_pop", "help")
 VIEWER_WORDS = ("view", "monitor", "converged_reason", "log")
@@ -251,7 +254,8 @@ _TOKEN = re.compile(r"[A-Za-z0-9_.+\-]*")
 def solver_options(src, options: dict, out_dir: Path) -> dict:
     """The scene's PETSc options, checked as data.
 
-    Allowed: option names (without the prefix) of the families ksp_*, pc_*, mat_* whose
+    Allowed: option names (without the prefix) of the families ksp_*, pc_*, mat_*, also
+    behind the inner solvers' prefixes sub_, mg_levels_, mg_coarse_, whose
     values are numbers, booleans or plain words (``cg``, ``gamg``, ``1e-10``). Refused: any
     name or value that loads code or reaches outside (``*python*``, ``*dll*``,
     ``options_file``, debuggers, draw/socket/SAWs/Matlab/GLVis viewers). Viewer and
@@ -262,10 +266,11 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
     checked = {}
     for key, value in options.items():
         field = f"solver.options.{key}"
-        if not _NAME.fullmatch(key) or not key.startswith(OPTION_FAMILIES):
+        if not _NAME.fullmatch(key) or not _inner(key).startswith(OPTION_FAMILIES):
             raise InputError(src, field, f"a PETSc option name of the families "
-                             f"{', '.join(f + '*' for f in OPTION_FAMILIES)} (lower case, "
-                             f"without the leading '-' and the prefix)")
+                             f"{', '.join(f + '*' for f in OPTION_FAMILIES)}, optionally "
+                             f"after an inner solver's {', '.join(INNER_PREFIXES)} (lower "
+                             f"case, without the leading '-' and the prefix)")
         text = str(value).lower() if not isinstance(value, bool) else ""
         bad = [w for w in FORBIDDEN_WORDS if w in key or w in text]
         if bad:
@@ -284,6 +289,14 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
             raise InputError(src, field, f"a number, true/false or a plain word (letters, "
                              f"digits, _ . + -), got {value!r}")
     return checked
+
+
+def _inner(key: str) -> str:
+    """The option with its inner solvers' prefixes taken off (mg_levels_sub_pc_type ->
+    pc_type)."""
+    while key.startswith(INNER_PREFIXES):
+        key = key[len(next(p for p in INNER_PREFIXES if key.startswith(p))):]
+    return key
 
 
 def _is_viewer(key: str) -> bool:

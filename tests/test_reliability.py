@@ -63,10 +63,22 @@ def error_of(tmp_path, text) -> InputError:
     ("{ ksp_view = 'draw' }", "draw"),
     ("{ ksp_monitor = 'socket:localhost:5005' }", "socket"),
     ("{ mat_mumps_dll = 'x.so' }", "dll"),
+    ("{ sub_ksp_python_type = 'mod.Ctx' }", "python"),
+    ("{ mg_levels_options_file = 'x.opts' }", "families"),
+    ("{ sub_foo = 1 }", "families"),
 ])
 def test_scene_options_that_load_code_or_write_outside_are_refused(tmp_path, options, word):
     err = error_of(tmp_path, f"[packing]\nfile = 'p.h5'\n[solver]\noptions = {options}\n")
     assert err.field.startswith("solver.options.") and word in err.expected
+
+
+def test_inner_solver_options_are_allowed(tmp_path):
+    from granfem.scene import solver_options
+
+    options = {"ksp_type": "cg", "pc_type": "bjacobi", "sub_pc_type": "icc",
+               "mg_levels_ksp_type": "chebyshev", "mg_levels_sub_pc_type": "sor",
+               "mg_coarse_pc_type": "redundant"}
+    assert solver_options("s.toml", options, tmp_path) == options
 
 
 def test_scene_viewer_files_go_to_the_output_folder(tmp_path):
