@@ -18,9 +18,10 @@ scene format (TOML; every key optional except packing.file; unknown keys are err
 
 PETSc options (command line; they win over [solver] options and the defaults):
   -granfem_global_ksp_type preonly           global solve KSP (default preonly)
-  -granfem_global_pc_type cholesky           (default cholesky, MUMPS LDL^T with the AMF
-                                             ordering, -granfem_global_mat_mumps_icntl_7;
-                                             lu also works, ~40 % slower)
+  -granfem_global_pc_type cholesky           (default cholesky, MUMPS LDL^T ordered by AMD
+                                             on 1 rank, AMF on more; see
+                                             -granfem_global_mat_mumps_icntl_7; lu also
+                                             works, ~40 % slower)
   -granfem_global_pc_factor_mat_solver_type mumps   (default mumps; also superlu_dist,
                                              umfpack, petsc; MUMPS null pivots estimate
                                              the floppy modes of a mechanism)

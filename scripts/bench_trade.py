@@ -290,7 +290,7 @@ def cmd_plot(args):
     rows = [r for r in load_rows(args.files) if "method" in r and r.get("status") == "ok"]
     single = [r for r in rows if r["tile"] in (1, [1, 1]) and r["ranks"] == args.ranks]
     packings = sorted({r["packing"] for r in single})
-    methods = ["mean_field"] + [f"m{k}" for k in range(1, 9)]
+    methods = METHODS[1:]
     colours = plt.get_cmap("tab10")
     fig, axes = plt.subplots(1, len(packings), figsize=(5.2 * len(packings), 4.6),
                              squeeze=False, sharey=True)
@@ -308,8 +308,8 @@ def cmd_plot(args):
                               mfc="none" if name == "G" else colours(k))
         if "global" in mine:
             ax.axvline(mine["global"]["wall_s"], color="k", ls="--", lw=1)
-            ax.text(mine["global"]["wall_s"], 1e-4, " global solve", rotation=90,
-                    va="bottom", fontsize=8)
+            ax.text(mine["global"]["wall_s"], 0.98, "global solve ", rotation=90,
+                    va="top", ha="right", fontsize=8, transform=ax.get_xaxis_transform())
         ax.set_title(packing.replace("packing_", "").replace("_N", ", N = "))
         ax.set_xlabel("whole-process wall time [s] (2 ranks)")
         ax.grid(True, which="both", alpha=0.3)
@@ -330,22 +330,35 @@ def nodes_of(row):
     return row.get("particles") or 0
 
 
+GROWTH_FROM = 150_000  # growth exponents from the large-N points (start-up dominates below)
+METHODS = ["global", "mean_field"] + [f"m{k}" for k in range(1, 9)]
+
+
+def growth_exponent(pts):
+    """Slope of log t against log N over the points with N >= GROWTH_FROM (nan if < 2)."""
+    big = [p for p in pts if p[0] >= GROWTH_FROM]
+    if len(big) < 2:
+        return float("nan")
+    return np.polyfit(np.log([p[0] for p in big]), np.log([p[1] for p in big]), 1)[0]
+
+
 def growth_plot(rows, path, plt, colours):
     """Whole-process time against N per method, G408 tilings, 2 ranks."""
     sel = [r for r in rows if r["packing"] == "packing_G408_N50000" and r["ranks"] == 2]
-    fig, ax = plt.subplots(figsize=(6.5, 4.6))
-    for k, method in enumerate(["global", "mean_field", "m1", "m2", "m3", "m4", "m5"]):
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    for k, method in enumerate(METHODS):
         pts = sorted((nodes_of(r), r["wall_s"]) for r in sel if r["method"] == method)
         if len(pts) < 2:
             continue
         n, t = np.array(pts, dtype=float).T
-        slope = np.polyfit(np.log(n), np.log(t), 1)[0]
-        ax.loglog(n, t, "o-", color="k" if method == "global" else colours(k),
-                  label=f"{label(method)} (N^{slope:.2f})")
+        ax.loglog(n, t, "o-" if method == "global" else "o--",
+                  color="k" if method == "global" else colours(k - 1), lw=2 if k == 0 else 1,
+                  label=f"{label(method)} (N^{growth_exponent(pts):.2f})")
     ax.set_xlabel("disks N (G408 tiled k x k)")
     ax.set_ylabel("whole-process wall time [s] (2 ranks)")
+    ax.set_title(f"exponents fitted over N >= {GROWTH_FROM:,}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     print(f"wrote {path}")
@@ -367,34 +380,39 @@ def summary_tables(rows, ranks):
                               else "" for p in ("stress", "energy") for n in ("K", "G"))
             out.append(f"| {label(r['method'])} | {r['wall_s']:.2f} | "
                        f"{r.get('peak_rss_mb') or 0:.0f} | {errs} |")
-    growth = [r for r in rows if r["packing"] == "packing_G408_N50000" and r["ranks"] == 2]
+    growth = [r for r in rows if r["packing"] == "packing_G408_N50000" and r["ranks"] == ranks]
     by = {}
     for r in growth:
         by.setdefault(r["method"], {})[nodes_of(r)] = r
     if "global" not in by or len(by["global"]) < 2:
         return "\n".join(out)
     sizes = sorted(by["global"])
-    out += ["\n**G408 tiled (2 ranks): whole-process seconds by N, growth exponent, "
-            "crossover against the global solve**\n",
+    out += [f"\n**G408 tiled ({ranks} rank{'s' if ranks > 1 else ''}): whole-process seconds "
+            f"by N, growth exponent (fit over N >= {GROWTH_FROM:,}), crossover against the "
+            f"global solve**\n",
             "| method | " + " | ".join(f"N = {n:,}" for n in sizes) +
-            " | exponent | faster than global from N = | peak MB per 1000 disks (largest N) |",
+            " | exponent | faster than global at every N from | "
+            "peak MB per rank per 1000 disks (largest N) |",
             "|---|" + "---|" * (len(sizes) + 3)]
-    for method in ["global", "mean_field"] + [f"m{k}" for k in range(1, 9)]:
+    for method in METHODS:
         if method not in by:
             continue
         pts = [(n, by[method][n]["wall_s"]) for n in sizes if n in by[method]]
-        slope = (np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
-                 if len(pts) > 1 else float("nan"))
-        cross = next((n for n, t in pts if t < by["global"][n]["wall_s"]), None)
+        slope = growth_exponent(pts)
+        faster = [t < by["global"][n]["wall_s"] for n, t in pts]
+        cross = next((pts[k][0] for k in range(len(pts)) if all(faster[k:])), None)
         biggest = by[method][pts[-1][0]]
         cells = " | ".join(f"{by[method][n]['wall_s']:.1f}" if n in by[method] else ""
                            for n in sizes)
-        out.append(f"| {label(method)} | {cells} | {slope:.2f} | "
-                   f"{'-' if method == 'global' else (f'{cross:,}' if cross else 'never')} | "
+        if method == "global" or len(pts) < len(sizes):
+            crossing = "-"  # not measured at every N
+        else:
+            crossing = f"{cross:,}" if cross else "never"
+        out.append(f"| {label(method)} | {cells} | {slope:.2f} | {crossing} | "
                    f"{1000 * (biggest.get('peak_rss_mb') or 0) / pts[-1][0]:.1f} |")
     errors = {r["method"]: r for r in single if r["packing"] == "packing_G408_N50000"}
     out += ["\n**Cheapest method for a target error (stress-based; errors of the untiled "
-            "G408, which tiling keeps), 2 ranks**\n",
+            f"G408, which tiling keeps), {ranks} rank{'s' if ranks > 1 else ''}**\n",
             "| N | target | K: method, s | G: method, s |", "|---|---|---|---|"]
     for n in sizes:
         for target in (0.01, 0.02, 0.05, 0.10):

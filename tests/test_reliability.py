@@ -101,11 +101,13 @@ def test_scene_options_reach_mumps_and_the_ksp_and_then_leave():
     still be in the database then, and gone after the solver."""
     system = g408_system()
     default = global_solve.GlobalSolver(system)
-    assert default.infog(7) == global_solve.MUMPS_ORDERING  # AMF
+    ordering = global_solve.mumps_ordering(MPI.COMM_WORLD.Get_size())
+    assert default.infog(7) == ordering == (0 if MPI.COMM_WORLD.Get_size() == 1 else 2)
     default.destroy()
-    amd = global_solve.GlobalSolver(system, options={"mat_mumps_icntl_7": 0})
-    assert amd.infog(7) == 0  # the scene's AMD ordering was used
-    amd.destroy()
+    other = 4  # PORD, never a default
+    scene = global_solve.GlobalSolver(system, options={"mat_mumps_icntl_7": other})
+    assert scene.infog(7) == other  # the scene's ordering was used
+    scene.destroy()
     cg = global_solve.GlobalSolver(system, options={"ksp_type": "cg", "pc_type": "jacobi",
                                                     "ksp_rtol": 1e-3})
     assert cg.ksp.getType() == "cg" and cg.ksp.getTolerances()[0] == 1e-3

@@ -9,9 +9,10 @@ iterative, and costs nothing; the solution is then shifted to zero mean translat
 particle is pinned does not change the moduli (tested).
 
 The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + MUMPS
-Cholesky (LDL^T, symmetric) with the AMF ordering and null-pivot detection (ICNTL(24) =
-1), one factorisation for all loadings, one BLAS thread per core share of each rank (the
-choice is measured in scripts/bench_global.py and scripts/bench_trade.py). Near a
+Cholesky (LDL^T, symmetric) ordered by AMD on one rank and AMF on more (ICNTL(7),
+:func:`mumps_ordering`), null-pivot detection (ICNTL(24) = 1), one factorisation for all
+loadings, one BLAS thread per core share of each rank (the choices are measured in
+scripts/bench_global.py and scripts/bench_trade.py). Near a
 mechanism (k_t/k_n -> 0) MUMPS can run out of workspace (INFOG(1) = -8, -9); the
 factorisation is then repeated with more. Anything can be overridden on the command line
 or in the scene, e.g. ``-granfem_global_ksp_type cg -granfem_global_pc_type gamg``. A KSP
@@ -38,7 +39,14 @@ from granfem.solvers.threads import blas_threads, threads_per_rank
 
 PREFIX = "granfem_global_"
 DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
-MUMPS_ORDERING = 2  # ICNTL(7): AMF (this MUMPS has no METIS/SCOTCH; AMF fills less than PORD)
+# ICNTL(7), measured fastest (scripts/bench_trade.py solvers; this MUMPS has no METIS or
+# SCOTCH): AMD on one rank, AMF on more (each 10-18 % ahead of the other there)
+MUMPS_ORDERING = {1: 0, "parallel": 2}
+
+
+def mumps_ordering(ranks: int) -> int:
+    """The default ICNTL(7) for a factorisation over ``ranks`` ranks (0 AMD, 2 AMF)."""
+    return MUMPS_ORDERING[1] if ranks == 1 else MUMPS_ORDERING["parallel"]
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
 MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
 EPS = np.finfo(float).eps
@@ -181,7 +189,7 @@ class GlobalSolver:
             factor = pc.getFactorMatrix()
             factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
             factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
-            factor.setMumpsIcntl(7, MUMPS_ORDERING)
+            factor.setMumpsIcntl(7, mumps_ordering(self.matrix.getComm().getSize()))
         try:
             with blas_threads(self.blas_threads):
                 self.ksp.setUp()
