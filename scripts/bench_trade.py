@@ -47,7 +47,7 @@ FLOOR = ("import petsc4py; petsc4py.init(); from petsc4py import PETSc; "
          "import numpy, scipy.sparse; from mpi4py import MPI")
 
 SOLVERS = {  # name -> (PETSc options without the prefix, ranks it runs on)
-    "mumps-cholesky-amf": ({}, (1, 2)),
+    "mumps-cholesky-amf": ({"mat_mumps_icntl_7": 2}, (1, 2)),
     "mumps-cholesky-amd": ({"mat_mumps_icntl_7": 0}, (1, 2)),
     "mumps-cholesky-pord": ({"mat_mumps_icntl_7": 4}, (1, 2)),
     "mumps-cholesky-qamd": ({"mat_mumps_icntl_7": 6}, (1, 2)),

@@ -145,7 +145,10 @@ class GlobalSolver:
         self.workspace_percent = MUMPS_WORKSPACE_PERCENT
         # one share of the cores per rank: BLAS threads of several ranks must not contend
         self.blas_threads = threads_per_rank(system.comm)
-        self._scope = InsertedOptions(PREFIX, options)
+        # the default ordering goes in through the database, as a scene's would: MUMPS
+        # resets ICNTL(7) from its options at set-up, so MatMumpsSetIcntl cannot set it
+        ordering = {"mat_mumps_icntl_7": mumps_ordering(system.comm.Get_size())}
+        self._scope = InsertedOptions(PREFIX, {**ordering, **options})
         self._scope.insert()
         self.ksp = None
         try:
@@ -166,6 +169,9 @@ class GlobalSolver:
             self.workspace_percent = max(4 * self.workspace_percent, 20)
             self._factorise(options)
         self.setup_s = time.perf_counter() - self._t0
+        if self.mumps:  # the ordering in effect (default, scene or command line)
+            self.options["mat_mumps_icntl_7"] = PETSc.Options().getString(
+                PREFIX + "mat_mumps_icntl_7")
         self.floppy_modes = self.infog(28) if self.mumps else None
         # negative pivots of the symmetric factorisation (Sylvester's inertia): a stiffness
         # that is not positive, possible only with contact.prestress (an unstable network)
@@ -189,7 +195,6 @@ class GlobalSolver:
             factor = pc.getFactorMatrix()
             factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
             factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
-            factor.setMumpsIcntl(7, mumps_ordering(self.matrix.getComm().getSize()))
         try:
             with blas_threads(self.blas_threads):
                 self.ksp.setUp()
