@@ -47,7 +47,7 @@ def _forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_u
 def _central_forces(x, r, box, pi, pj, kn, F, fn_out, sig):
     """Frictionless, undamped forces without a branch on the overlap (fn = kn max(delta, 0));
     the velocities, tangential springs and moments are left alone."""
-    _zero_stress(sig)
+    s = (0.0, 0.0, 0.0, 0.0)
     nc = 0
     for k in range(pi.shape[0]):
         i = pi[k]
@@ -62,9 +62,9 @@ def _central_forces(x, r, box, pi, pj, kn, F, fn_out, sig):
         fy = -c * dy
         fn_out[k] = fn
         add_pair_force(F, i, j, fx, fy)
-        add_pair_stress(sig, fx, fy, dx, dy)
+        s = add_pair_stress(s, fx, fy, dx, dy)
         nc += delta > 0.0
-    _divide_by_area(sig, box)
+    store_stress(sig, s, box)
     return nc
 
 
@@ -72,72 +72,77 @@ def _central_forces(x, r, box, pi, pj, kn, F, fn_out, sig):
 def _frictional_forces(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
                        F, T, fn_out, ft_out, sig):
     """Linear springs with Coulomb friction and optional viscous normal damping."""
-    _zero_stress(sig)
-    nc = 0
-    for k in range(pi.shape[0]):
-        touching, fx, fy, ft, dx, dy = pair_force(k, x, v, w, r, m, box, edot, pi, pj, ut, kn,
-                                                  kt, mu, zeta, dt, update_ut, fn_out, ft_out)
-        if touching:
-            add_contact(F, T, sig, r, pi[k], pj[k], fx, fy, ft, dx, dy)
-            nc += 1
-    _divide_by_area(sig, box)
+    s, nc = frictional_pairs(0, pi.shape[0], x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu,
+                             zeta, dt, update_ut, F, T, fn_out, ft_out)
+    store_stress(sig, s, box)
     return nc
 
 
-@njit(cache=True, inline="always")
-def pair_force(k, x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
-               fn_out, ft_out):
-    """The contact law of the module docstring for pair k of the Verlet list (also the
-    frictionless one with kt = 0): stores its fn, ft (and updates its spring ut); returns
-    (touching, fx, fy, ft, dx, dy), the force on i and the branch vector."""
-    i = pi[k]
-    j = pj[k]
-    dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
-    dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
-    rs = r[i] + r[j]
-    d2 = dx * dx + dy * dy
-    if d2 >= rs * rs:
-        ut[k] = 0.0
-        fn_out[k] = 0.0
-        ft_out[k] = 0.0
-        return False, 0.0, 0.0, 0.0, dx, dy
-    d = math.sqrt(d2)
-    n0 = dx / d
-    n1 = dy / d
-    t0 = -n1
-    t1 = n0
-    fn = kn * (rs - d)
-    rv0 = v[j, 0] - v[i, 0] + edot[0] * dx
-    rv1 = v[j, 1] - v[i, 1] + edot[1] * dy
-    if zeta > 0.0:
-        meff = m[i] * m[j] / (m[i] + m[j])
-        fn -= 2.0 * zeta * math.sqrt(kn * meff) * (rv0 * n0 + rv1 * n1)
-    if fn < 0.0:
-        fn = 0.0
-    ft = 0.0
-    if kt > 0.0:
-        if update_ut:
-            ut[k] += (rv0 * t0 + rv1 * t1 - (r[i] * w[i] + r[j] * w[j])) * dt
-        ft = kt * ut[k]
-        lim = mu * fn
-        if ft > lim:
-            ft = lim
-            ut[k] = ft / kt
-        elif ft < -lim:
-            ft = -lim
-            ut[k] = ft / kt
-    fn_out[k] = fn
-    ft_out[k] = ft
-    return True, -fn * n0 + ft * t0, -fn * n1 + ft * t1, ft, dx, dy
+@njit(cache=True)
+def frictional_pairs(lo, hi, x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt,
+                     update_ut, F, T, fn_out, ft_out):
+    """The contact law of the module docstring for the pairs lo..hi-1 of the Verlet list (also
+    the frictionless one with kt = 0): stores their fn, ft, updates their springs ut, adds
+    their forces and moments into F and T; returns the stress sums and the contact count.
+    One loop for the serial kernel and each block of the threaded one: the law written
+    out in the loop runs 3x faster here than the same law as an inlined per-pair function."""
+    s = (0.0, 0.0, 0.0, 0.0)
+    nc = 0
+    for k in range(lo, hi):
+        i = pi[k]
+        j = pj[k]
+        dx = _nearest_image(x[j, 0] - x[i, 0], box[0])
+        dy = _nearest_image(x[j, 1] - x[i, 1], box[1])
+        rs = r[i] + r[j]
+        d2 = dx * dx + dy * dy
+        if d2 >= rs * rs:
+            ut[k] = 0.0
+            fn_out[k] = 0.0
+            ft_out[k] = 0.0
+            continue
+        d = math.sqrt(d2)
+        n0 = dx / d
+        n1 = dy / d
+        t0 = -n1
+        t1 = n0
+        delta = rs - d
+        rv0 = v[j, 0] - v[i, 0] + edot[0] * dx
+        rv1 = v[j, 1] - v[i, 1] + edot[1] * dy
+        fn = kn * delta
+        if zeta > 0.0:
+            vn = rv0 * n0 + rv1 * n1
+            meff = m[i] * m[j] / (m[i] + m[j])
+            fn -= 2.0 * zeta * math.sqrt(kn * meff) * vn
+        if fn < 0.0:
+            fn = 0.0
+        ft = 0.0
+        if kt > 0.0:
+            if update_ut:
+                vt = rv0 * t0 + rv1 * t1 - (r[i] * w[i] + r[j] * w[j])
+                ut[k] += vt * dt
+            ft = kt * ut[k]
+            lim = mu * fn
+            if ft > lim:
+                ft = lim
+                ut[k] = ft / kt
+            elif ft < -lim:
+                ft = -lim
+                ut[k] = ft / kt
+        fn_out[k] = fn
+        ft_out[k] = ft
+        s = add_contact(F, T, s, r, i, j, -fn * n0 + ft * t0, -fn * n1 + ft * t1, ft, dx, dy)
+        nc += 1
+    return s, nc
 
 
 @njit(cache=True, inline="always")
-def add_contact(F, T, sig, r, i, j, fx, fy, ft, dx, dy):
-    """A touching pair's force f (on i; -f on j), moments r ft and stress f_a l_b."""
+def add_contact(F, T, s, r, i, j, fx, fy, ft, dx, dy):
+    """A touching pair's force f (on i; -f on j) and moments r ft added into F and T; returns
+    the stress sums ``s`` with its f_a l_b added."""
     add_pair_force(F, i, j, fx, fy)
     T[i] += r[i] * ft
     T[j] += r[j] * ft
-    add_pair_stress(sig, fx, fy, dx, dy)
+    return add_pair_stress(s, fx, fy, dx, dy)
 
 
 @njit(cache=True, inline="always")
@@ -150,25 +155,17 @@ def add_pair_force(F, i, j, fx, fy):
 
 
 @njit(cache=True, inline="always")
-def add_pair_stress(sig, fx, fy, dx, dy):
-    """One contact's f_a l_b, summed into sig (Eq. 2 before the division by the area)."""
-    sig[0, 0] += fx * dx
-    sig[0, 1] += fx * dy
-    sig[1, 0] += fy * dx
-    sig[1, 1] += fy * dy
+def add_pair_stress(s, fx, fy, dx, dy):
+    """The stress sums (s_00, s_01, s_10, s_11) with one contact's f_a l_b added (Eq. 2 before
+    the division by the area). A tuple, not an array: the sums stay in registers."""
+    return (s[0] + fx * dx, s[1] + fx * dy, s[2] + fy * dx, s[3] + fy * dy)
 
 
 @njit(cache=True, inline="always")
-def _zero_stress(sig):
-    for a in range(2):
-        for b in range(2):
-            sig[a, b] = 0.0
-
-
-@njit(cache=True, inline="always")
-def _divide_by_area(sig, box):
-    """Eq. 2: sigma_ab = (1/A) sum_c f_a l_b."""
+def store_stress(sig, s, box):
+    """Eq. 2: sigma_ab = (1/A) sum_c f_a l_b, from the sums ``s``."""
     area = box[0] * box[1]
-    for a in range(2):
-        for b in range(2):
-            sig[a, b] /= area
+    sig[0, 0] = s[0] / area
+    sig[0, 1] = s[1] / area
+    sig[1, 0] = s[2] / area
+    sig[1, 1] = s[3] / area

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from granfem.packing.dem_forces import add_contact, pair_force
+from granfem.packing.dem_forces import frictional_pairs
 from granfem.packing.fire import FireAction, fire_mixing, fire_update
 from granfem.packing.neighbours import _wrap_one, drift
 
@@ -38,19 +38,11 @@ def forces_blocked(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, u
             Fb[i, 0] = 0.0
             Fb[i, 1] = 0.0
             Tb[i] = 0.0
-        sb = np.zeros((2, 2))
-        nc = 0
-        for k in range(pair_blocks[b], pair_blocks[b + 1]):
-            touching, fx, fy, ft, dx, dy = pair_force(k, x, v, w, r, m, box, edot, pi, pj, ut,
-                                                      kn, kt, mu, zeta, dt, update_ut, fn_out,
-                                                      ft_out)
-            if touching:
-                add_contact(Fb, Tb, sb, r, pi[k], pj[k], fx, fy, ft, dx, dy)
-                nc += 1
-        sp[b, 0] = sb[0, 0]
-        sp[b, 1] = sb[0, 1]
-        sp[b, 2] = sb[1, 0]
-        sp[b, 3] = sb[1, 1]
+        s, nc = frictional_pairs(pair_blocks[b], pair_blocks[b + 1], x, v, w, r, m, box, edot,
+                                 pi, pj, ut, kn, kt, mu, zeta, dt, update_ut, Fb, Tb, fn_out,
+                                 ft_out)
+        for c in range(4):
+            sp[b, c] = s[c]
         sp[b, 4] = nc
     for i in prange(n):
         f0 = 0.0
