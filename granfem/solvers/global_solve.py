@@ -40,16 +40,17 @@ from granfem.solvers.threads import blas_threads, threads_per_rank
 PREFIX = "granfem_global_"
 DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
 # ICNTL(7), measured fastest (scripts/bench_trade.py solvers; this MUMPS has no METIS or
-# SCOTCH): AMD on one rank, AMF on more (each 10-18 % ahead of the other there)
-MUMPS_ORDERING = {1: 0, "parallel": 2}
-
-
-def mumps_ordering(ranks: int) -> int:
-    """The default ICNTL(7) for a factorisation over ``ranks`` ranks (0 AMD, 2 AMF)."""
-    return MUMPS_ORDERING[1] if ranks == 1 else MUMPS_ORDERING["parallel"]
+# SCOTCH): AMD on one rank, AMF on more, each 10-18 % ahead of the other there
+MUMPS_ORDERING_ONE_RANK = 0  # AMD
+MUMPS_ORDERING_RANKS = 2     # AMF
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
 MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
 EPS = np.finfo(float).eps
+
+
+def mumps_ordering(ranks: int) -> int:
+    """The default ICNTL(7) of a factorisation over ``ranks`` ranks."""
+    return MUMPS_ORDERING_ONE_RANK if ranks == 1 else MUMPS_ORDERING_RANKS
 
 
 @dataclass
