@@ -84,8 +84,9 @@ def frictional_pairs(lo, hi, x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, z
     """The contact law of the module docstring for the pairs lo..hi-1 of the Verlet list (also
     the frictionless one with kt = 0): stores their fn, ft, updates their springs ut, adds
     their forces and moments into F and T; returns the stress sums and the contact count.
-    One loop for the serial kernel and each block of the threaded one: the law written
-    out in the loop runs 3x faster here than the same law as an inlined per-pair function."""
+    One loop for the serial kernel and each block of the threaded one. The law is written
+    out in the loop, not called per pair: numba compiles an inlined per-pair function into a
+    much slower loop (docs/benchmarks.md, 2026-12-17)."""
     s = (0.0, 0.0, 0.0, 0.0)
     nc = 0
     for k in range(lo, hi):
