@@ -311,7 +311,8 @@ def cmd_plot(args):
             ax.text(mine["global"]["wall_s"], 0.98, "global solve ", rotation=90,
                     va="top", ha="right", fontsize=8, transform=ax.get_xaxis_transform())
         ax.set_title(packing.replace("packing_", "").replace("_N", ", N = "))
-        ax.set_xlabel("whole-process wall time [s] (2 ranks)")
+        ranks = f"{args.ranks} rank{'s' if args.ranks > 1 else ''}"
+        ax.set_xlabel(f"whole-process wall time [s] ({ranks})")
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("relative error against the global solve\n(filled: K, open: G)")
     handles, labels = axes[0][0].get_legend_handles_labels()
