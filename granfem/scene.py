@@ -248,6 +248,7 @@ FORBIDDEN_WORDS = ("python", "dll", "options_file", "debugger", "saws", "draw", 
 VIEWER_WORDS = ("view", "monitor", "converged_reason", "log")
 VIEWER_TYPES = ("ascii", "binary", "hdf5", "vtk")
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
+_INNER = re.compile("^(?:" + "|".join(INNER_PREFIXES) + ")+")
 _TOKEN = re.compile(r"[A-Za-z0-9_.+\-]*")
 
 
@@ -294,9 +295,7 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
 def _inner(key: str) -> str:
     """The option with its inner solvers' prefixes taken off (mg_levels_sub_pc_type ->
     pc_type)."""
-    while key.startswith(INNER_PREFIXES):
-        key = key[len(next(p for p in INNER_PREFIXES if key.startswith(p))):]
-    return key
+    return _INNER.sub("", key)
 
 
 def _is_viewer(key: str) -> bool:

@@ -26,15 +26,16 @@ from numba import njit
 
 from granfem.model.equilibrium import residual
 from granfem.packing.dem_forces import _forces
-from granfem.packing.dem_parallel import (
-    blocks,
-    fire_velocities,
-    forces_blocked,
-    kick_fire_blocked,
-    move_blocked,
-)
+from granfem.packing.dem_parallel import blocks, forces_blocked, kick_fire_blocked, move_blocked
 from granfem.packing.equilibrium_kernels import residual_parts, section4_residual
-from granfem.packing.fire import FireAction, FireParams, fire_mixing, fire_state, fire_update
+from granfem.packing.fire import (
+    FireAction,
+    FireParams,
+    fire_mixing,
+    fire_state,
+    fire_update,
+    fire_velocities,
+)
 from granfem.packing.neighbours import _wrap, _wrap_one, drift, neighbour_pairs
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from granfem.packing.dem_forces import frictional_pairs
-from granfem.packing.fire import FireAction, fire_mixing, fire_update
+from granfem.packing.fire import FireAction, fire_mixing, fire_update, fire_velocities
 from granfem.packing.neighbours import _wrap_one, drift
 
 
@@ -131,20 +131,3 @@ def kick_fire_blocked(v, w, r, m, inertia, F, T, dt, rotations, fire, fire_param
                             particle_blocks[b + 1])
     return fire[0].dt
 
-
-@njit(cache=True, inline="always")
-def fire_velocities(v, w, r, F, T, action, a, sc, rotations, lo, hi):
-    """FIRE's velocity update of particles lo..hi-1 after :func:`fire_update`: on
-    :data:`FireAction.MIX` ``v <- (1 - a) v + sc F`` (and the spins, in the metric of the
-    kick, when ``rotations``), on :data:`FireAction.STOP` all at rest."""
-    if action == FireAction.MIX:
-        for i in range(lo, hi):
-            v[i, 0] = (1.0 - a) * v[i, 0] + sc * F[i, 0]
-            v[i, 1] = (1.0 - a) * v[i, 1] + sc * F[i, 1]
-            if rotations:
-                w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
-    elif action == FireAction.STOP:
-        for i in range(lo, hi):
-            v[i, 0] = 0.0
-            v[i, 1] = 0.0
-            w[i] = 0.0

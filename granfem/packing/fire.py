@@ -86,3 +86,21 @@ def fire_mixing(alpha, vv, ff):
     if ff > 0.0:
         return alpha * np.sqrt(vv) / np.sqrt(ff)
     return 0.0
+
+
+@njit(cache=True, inline="always")
+def fire_velocities(v, w, r, F, T, action, a, sc, rotations, lo, hi):
+    """FIRE's velocity update of particles lo..hi-1 after :func:`fire_update`: on
+    :data:`FireAction.MIX` ``v <- (1 - a) v + sc F`` (and the spins, in the metric of the
+    kick, when ``rotations``), on :data:`FireAction.STOP` all at rest."""
+    if action == FireAction.MIX:
+        for i in range(lo, hi):
+            v[i, 0] = (1.0 - a) * v[i, 0] + sc * F[i, 0]
+            v[i, 1] = (1.0 - a) * v[i, 1] + sc * F[i, 1]
+            if rotations:
+                w[i] = (1.0 - a) * w[i] + sc * T[i] / (r[i] * r[i])
+    elif action == FireAction.STOP:
+        for i in range(lo, hi):
+            v[i, 0] = 0.0
+            v[i, 1] = 0.0
+            w[i] = 0.0

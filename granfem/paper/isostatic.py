@@ -30,7 +30,8 @@ DENSE_MAX_NODES = 5000  # softest modes from dense eigenvalues up to this size
 
 def random_cut(packing, coordination: float, seed: int = 0):
     """The Section 4-filtered network of ``packing`` with contacts removed at random down to
-    coordination ``coordination`` over its particles (rattlers stay in the file as rattlers)."""
+    the coordination number ``coordination`` over its particles (rattlers stay in the file
+    as rattlers)."""
     from granfem.model.network import build_network
     from granfem.packing.io import Packing
 
