@@ -44,6 +44,7 @@ from granfem.packing.neighbours import neighbour_pairs
 _DEBUG = __import__("os").environ.get("GRANFEM_LAMMPS_SCREEN") == "1"
 CHECK_STEPS = 200  # the smallest interval of the residual checks (a gather of all atoms)
 RELAX_DAMPING = 0.3  # viscous damping of the relaxation, in units of sqrt(kn m_mean)
+MIN_TMAX = 3.0  # FIRE's largest step over the time step (LAMMPS's default 10 is unstable here)
 
 
 def _lammps(comm):
@@ -256,6 +257,7 @@ class LammpsDEM:
         Section 4's residual tested after each; iterations are counted as steps."""
         cmd = self.lmp.command
         cmd("min_style fire")
+        cmd(f"min_modify tmax {MIN_TMAX!r}")
         done = 0
         self.stop_reason = "steps"
         while done < nsteps:
