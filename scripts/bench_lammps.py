@@ -5,8 +5,9 @@
         --seeds 1 2 3 --engines numba lammps --out scripts/results/lammps_N8000.jsonl
     mpiexec -n 2 .venv/bin/python scripts/bench_lammps.py --preset G353 --n 8000 --seeds 1 \
         --engines lammps --out scripts/results/lammps_N8000.jsonl
-    mpiexec -n 2 .venv/bin/python scripts/bench_lammps.py --preset G353 --n 200000 --seeds 1 \
-        --engines lammps --out scripts/results/lammps_N200000.jsonl --write DIR
+    mpiexec -n 2 .venv/bin/python scripts/bench_lammps.py --preset G429 --n 200000 --seeds 1 \
+        --engines lammps --params '{"edot": 2e-3, "compress_check_steps": 50}' \
+        --out scripts/results/lammps_N200000.jsonl --write DIR
 
 One generation per (engine, seed), one after the other; appends one JSON line per run with
 the engine, ranks, wall time, DEM steps, time per step and per particle-step, and the
@@ -44,6 +45,8 @@ def main(argv=None):
     ap.add_argument("--engines", nargs="+", default=["numba", "lammps"])
     ap.add_argument("--out", required=True)
     ap.add_argument("--write", help="directory for the packings")
+    ap.add_argument("--params", default="{}",
+                    help='more generation parameters as a JSON object, e.g. \'{"edot": 2e-3}\'')
     a = ap.parse_args(argv)
     comm = MPI.COMM_WORLD
     rank0 = comm.Get_rank() == 0
@@ -52,7 +55,8 @@ def main(argv=None):
         if engine == "numba" and not rank0:
             continue
         for seed in a.seeds:
-            params = {"preset": a.preset, "n": a.n, "seed": seed, "engine": engine}
+            params = {"preset": a.preset, "n": a.n, "seed": seed, "engine": engine,
+                      **json.loads(a.params)}
             comm_used = comm if engine == "lammps" else None
             t = time.perf_counter()
             packing = generate(params, progress=rank0, comm=comm_used)
