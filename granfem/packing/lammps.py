@@ -44,6 +44,7 @@ from granfem.packing.neighbours import neighbour_pairs
 _DEBUG = __import__("os").environ.get("GRANFEM_LAMMPS_SCREEN") == "1"
 CHECK_STEPS = 200  # the smallest interval of the residual checks (a gather of all atoms)
 RELAX_DAMPING = 0.3  # viscous damping of the relaxation, in units of sqrt(kn m_mean)
+MIN_CHUNK = 20000  # the longest minimize call (each restarts FIRE)
 MIN_TMAX = 3.0  # FIRE's largest step over the time step (LAMMPS's default 10 is unstable here)
 
 
@@ -72,6 +73,7 @@ class LammpsDEM:
         self.steps = 0
         self.stop_reason = "steps"
         self.fire = None
+        self.min_chunk = CHECK_STEPS
         self.ut = np.zeros(0)  # the springs live in LAMMPS (not exposed)
         self.ft = np.zeros(0)
         self.pi = np.zeros(0, np.int64)
@@ -181,6 +183,7 @@ class LammpsDEM:
         self.v = np.zeros((self.n, 2))
         self.w = np.zeros(self.n)
         self.fire = None
+        self.min_chunk = CHECK_STEPS
 
     # -- observables -----------------------------------------------------------------------
     @property
@@ -253,24 +256,38 @@ class LammpsDEM:
     # -- stepping --------------------------------------------------------------------------
     def _minimize(self, nsteps, check_every, stop_ratio, stop_p_min):
         """Frictionless relaxation by LAMMPS's own FIRE (``min_style fire``: positions only,
-        which is all a frictionless packing has), in chunks of CHECK_STEPS iterations with
-        Section 4's residual tested after each; iterations are counted as steps."""
+        which is all a frictionless packing has); iterations are counted as steps.
+
+        Each ``minimize`` restarts FIRE from rest at its smallest time step, so the calls are
+        long: they grow from CHECK_STEPS to :data:`MIN_CHUNK` iterations from one call to the
+        next, until :meth:`at_rest` (the start of a relaxation) makes them short again, so
+        that an unjammed state (pressure below ``stop_p_min``) is caught early. Each call
+        stops by itself when the largest force on a disk (``min_modify norm max``) is below
+        ``stop_ratio`` x the mean normal force, Section 4's force criterion; the residual
+        is tested after each call (a call that stopped short of it tightens its tolerance)."""
         cmd = self.lmp.command
         cmd("min_style fire")
-        cmd(f"min_modify tmax {MIN_TMAX!r}")
-        done = 0
+        cmd(f"min_modify tmax {MIN_TMAX!r} norm max")
+        done, tighten = 0, 1.0
         self.stop_reason = "steps"
         while done < nsteps:
-            k = min(max(check_every, CHECK_STEPS), nsteps - done)
-            cmd(f"minimize 0.0 0.0 {k} {10 * k}")
-            done += k
-            self.steps += k
+            k = min(max(self.min_chunk, check_every), nsteps - done)
+            overlaps = self._overlaps()
+            fn_mean = self.kn * float(overlaps.mean()) if len(overlaps) else 0.0
+            before = self.lmp.extract_global("ntimestep")
+            cmd(f"minimize 0.0 {tighten * stop_ratio * fn_mean!r} {k} {10 * k}")
+            used = max(int(self.lmp.extract_global("ntimestep") - before), 1)
+            done += used
+            self.steps += used
             if max(self.residual()) <= stop_ratio:
                 self.stop_reason = "converged"
                 return done, True
             if self.pressure < stop_p_min:
                 self.stop_reason = "unjammed"
                 return done, False
+            if used < k:  # stopped on its own tolerance, short of Section 4's
+                tighten *= 0.5
+            self.min_chunk = min(2 * self.min_chunk, MIN_CHUNK)
         return done, False
 
     def run(self, nsteps, *, damping="local", alpha=0.7, servo=None, p_target=0.0,
