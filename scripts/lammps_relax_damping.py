@@ -1,0 +1,46 @@
+#!/usr/bin/env python
+"""Experiment (not a test): the LAMMPS engine's frictional relaxation against its viscous
+damping (``granfem.packing.lammps.RELAX_DAMPING``, in units of sqrt(kn m_mean)).
+
+    .venv/bin/python scripts/lammps_relax_damping.py --n 2000 --damping 0.03 0.1 0.3 1 3 \
+        --out scripts/results/lammps_relax_damping_N2000.jsonl
+
+One G353 generation per damping value, one after the other on one rank; appends one JSON
+line per run (damping, wall time, DEM steps, coordination, packing fraction, residual).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import granfem.packing.lammps as lammps_engine
+from granfem.packing.protocol import generate
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--damping", type=float, nargs="+", default=[0.03, 0.1, 0.3, 1.0, 3.0])
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    for damping in a.damping:
+        lammps_engine.RELAX_DAMPING = damping
+        t = time.perf_counter()
+        packing = generate({"preset": "G353", "n": a.n, "seed": a.seed, "engine": "lammps"},
+                           progress=False)
+        at = packing.attrs
+        row = {"damping": damping, "n": a.n, "seed": a.seed,
+               "wall_s": time.perf_counter() - t, "steps": at["steps"],
+               "coordination": at["stat_coordination"],
+               "packing_fraction": at["stat_packing_fraction"], "residual": at["stat_residual"]}
+        with open(a.out, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
