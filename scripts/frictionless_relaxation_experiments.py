@@ -32,6 +32,8 @@ import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 import scipy.sparse.linalg as spla  # noqa: E402
 
+from granfem.model.element import contact_frames  # noqa: E402
+from granfem.model.prestress import frame_matrix  # noqa: E402
 from granfem.packing import search  # noqa: E402
 from granfem.packing.dem import DEM  # noqa: E402
 from granfem.packing.gas import initial_gas  # noqa: E402
@@ -43,14 +45,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def contacts_now(dem):
-    """(p, q, l, |l|, overlap) of the touching pairs of the neighbour list."""
-    p, q = dem.pi, dem.pj
-    l = dem.x[q] - dem.x[p]
-    l -= dem.box * np.rint(l / dem.box)
-    d = np.sqrt(np.einsum("ij,ij->i", l, l))
-    delta = dem.r[p] + dem.r[q] - d
-    on = delta > 0
-    return p[on], q[on], l[on], d[on], delta[on]
+    """(p, q, l, |l|, overlap) of the current contacts (:meth:`DEM.contacts`)."""
+    contacts, shift, fn, _ = dem.contacts()
+    p, q = contacts[:, 0], contacts[:, 1]
+    l = dem.x[q] + shift * dem.box - dem.x[p]
+    return p, q, l, np.linalg.norm(l, axis=1), fn / dem.kn
 
 
 def backbone(n, p, q, k=3):
@@ -67,11 +66,15 @@ def backbone(n, p, q, k=3):
 
 def hessian(dem, keep, shift=1e-10):
     """d2E/dx2 of E = sum kn delta^2 / 2 over the disks ``keep`` (the others fixed): per contact
-    K = kn n n^T - kn (delta / |l|) (I - n n^T) on (x_p, x_q) as [[K, -K], [-K, K]]."""
-    p, q, l, d, delta = contacts_now(dem)
-    n = l / d[:, None]
-    nn = n[:, :, None] * n[:, None, :]
-    K = dem.kn * nn - (dem.kn * delta / d)[:, None, None] * (np.eye(2)[None] - nn)
+    K = kn n n^T + [n t] S_g [n t]^T on (x_p, x_q) as [[K, -K], [-K, K]], with S_g the
+    model's geometric stiffness (:func:`granfem.model.prestress.frame_matrix`, ft = 0:
+    -fn / |l| t t^T)."""
+    p, q, l, _, delta = contacts_now(dem)
+    n, t, d = contact_frames(l)
+    frame = np.stack([n, t], axis=2)  # columns n, t
+    s_g = frame_matrix(dem.kn * delta, np.zeros_like(delta), d)
+    K = (dem.kn * n[:, :, None] * n[:, None, :]
+         + np.einsum("mij,mjk,mlk->mil", frame, s_g, frame))
     idx = -np.ones(len(dem.r), int)
     idx[keep] = np.arange(keep.sum())
     m = int(keep.sum())

@@ -203,15 +203,17 @@ class LammpsDEM:
         delta = self.r[pi] + self.r[pj] - np.linalg.norm(d, axis=1)
         return delta[delta > 0]
 
-    def residual(self, damping=0.0) -> tuple[float, float]:
-        """Section 4's ratios from LAMMPS's forces and torques; fn = kn overlap. During a
-        run with ``fix viscous`` (coefficient ``damping``) LAMMPS's forces include -damping v,
-        which is taken out: the residual is the contacts' alone."""
+    def residual(self, damping=0.0, overlaps=None) -> tuple[float, float]:
+        """Section 4's ratios from LAMMPS's forces and torques; fn = kn overlap (``overlaps``
+        of the current state, or found here). During a run with ``fix viscous``
+        (coefficient ``damping``) LAMMPS's forces include -damping v, which is taken out:
+        the residual is the contacts' alone."""
         f = self._gather("f", 3)[:, :2]
         if damping:
             f = f + damping * self.v
         t = self._gather("torque", 3)[:, 2]
-        return residual(f, t, self.kn * self._overlaps(), self.r.mean())
+        overlaps = self._overlaps() if overlaps is None else overlaps
+        return residual(f, t, self.kn * overlaps, self.r.mean())
 
     def n_contacts_now(self) -> int:
         return int(len(self._overlaps()))
@@ -270,16 +272,17 @@ class LammpsDEM:
         cmd(f"min_modify tmax {MIN_TMAX!r} norm max")
         done, tighten = 0, 1.0
         self.stop_reason = "steps"
+        overlaps = self._overlaps()
         while done < nsteps:
             k = min(max(self.min_chunk, check_every), nsteps - done)
-            overlaps = self._overlaps()
             fn_mean = self.kn * float(overlaps.mean()) if len(overlaps) else 0.0
             before = self.lmp.extract_global("ntimestep")
             cmd(f"minimize 0.0 {tighten * stop_ratio * fn_mean!r} {k} {10 * k}")
             used = max(int(self.lmp.extract_global("ntimestep") - before), 1)
             done += used
             self.steps += used
-            if max(self.residual()) <= stop_ratio:
+            overlaps = self._overlaps()  # of the new state: the residual's and the next ftol's
+            if max(self.residual(overlaps=overlaps)) <= stop_ratio:
                 self.stop_reason = "converged"
                 return done, True
             if self.pressure < stop_p_min:
