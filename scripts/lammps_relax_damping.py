@@ -1,12 +1,16 @@
 #!/usr/bin/env python
 """Experiment (not a test): the LAMMPS engine's frictional relaxation against its viscous
-damping (``granfem.packing.lammps.RELAX_DAMPING``, in units of sqrt(kn m_mean)).
+damping (``granfem.packing.lammps.RELAX_DAMPING``, in units of sqrt(kn m_mean)) and its time
+step (``RELAX_DT``, in units of dt0).
 
     .venv/bin/python scripts/lammps_relax_damping.py --n 2000 --damping 0.03 0.1 0.3 1 3 \
         --out scripts/results/lammps_relax_damping_N2000.jsonl
+    .venv/bin/python scripts/lammps_relax_damping.py --n 2000 --damping 0.3 --dt 1 2 3 \
+        --out scripts/results/lammps_relax_dt_N2000.jsonl
 
-One G353 generation per damping value, one after the other on one rank; appends one JSON
-line per run (damping, wall time, DEM steps, coordination, packing fraction, residual).
+One G353 generation per (time step, damping), one after the other on one rank; appends one
+JSON line per run (damping, time step, wall time, DEM steps, coordination, packing fraction,
+residual).
 """
 
 from __future__ import annotations
@@ -25,15 +29,18 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--damping", type=float, nargs="+", default=[0.03, 0.1, 0.3, 1.0, 3.0])
+    ap.add_argument("--dt", type=float, nargs="+", default=[1.0],
+                    help="the relaxation's time step over dt0 (RELAX_DT)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
-    for damping in a.damping:
+    for dt, damping in ((dt, damping) for dt in a.dt for damping in a.damping):
         lammps_engine.RELAX_DAMPING = damping
+        lammps_engine.RELAX_DT = dt
         t = time.perf_counter()
         packing = generate({"preset": "G353", "n": a.n, "seed": a.seed, "engine": "lammps"},
                            progress=False)
         at = packing.attrs
-        row = {"damping": damping, "n": a.n, "seed": a.seed,
+        row = {"damping": damping, "dt_over_dt0": dt, "n": a.n, "seed": a.seed,
                "wall_s": time.perf_counter() - t, "steps": at["steps"],
                "coordination": at["stat_coordination"],
                "packing_fraction": at["stat_packing_fraction"], "residual": at["stat_residual"]}
