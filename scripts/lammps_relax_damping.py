@@ -33,20 +33,21 @@ def main(argv=None):
                     help="the relaxation's time step over dt0 (RELAX_DT)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
-    for dt, damping in ((dt, damping) for dt in a.dt for damping in a.damping):
-        lammps_engine.RELAX_DAMPING = damping
-        lammps_engine.RELAX_DT = dt
-        t = time.perf_counter()
-        packing = generate({"preset": "G353", "n": a.n, "seed": a.seed, "engine": "lammps"},
-                           progress=False)
-        at = packing.attrs
-        row = {"damping": damping, "dt_over_dt0": dt, "n": a.n, "seed": a.seed,
-               "wall_s": time.perf_counter() - t, "steps": at["steps"],
-               "coordination": at["stat_coordination"],
-               "packing_fraction": at["stat_packing_fraction"], "residual": at["stat_residual"]}
-        with open(a.out, "a") as f:
-            f.write(json.dumps(row) + "\n")
-        print(json.dumps(row), flush=True)
+    for dt in a.dt:
+        for damping in a.damping:
+            lammps_engine.RELAX_DAMPING = damping
+            lammps_engine.RELAX_DT = dt
+            t = time.perf_counter()
+            packing = generate({"preset": "G353", "n": a.n, "seed": a.seed, "engine": "lammps"},
+                               progress=False)
+            at = packing.attrs
+            row = {"damping": damping, "dt_over_dt0": dt, "n": a.n, "seed": a.seed,
+                   "wall_s": time.perf_counter() - t, "steps": at["steps"],
+                   "coordination": at["stat_coordination"],
+                   "packing_fraction": at["stat_packing_fraction"], "residual": at["stat_residual"]}
+            with open(a.out, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":
