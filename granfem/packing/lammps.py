@@ -44,7 +44,6 @@ from granfem.packing.neighbours import neighbour_pairs
 _DEBUG = __import__("os").environ.get("GRANFEM_LAMMPS_SCREEN") == "1"
 CHECK_STEPS = 200  # the smallest interval of the residual checks (a gather of all atoms)
 RELAX_DAMPING = 0.3  # viscous damping of the relaxation, in units of sqrt(kn m_mean)
-RELAX_DT = 1.0  # its time step over dt0 (2 or 3 change the frictional packing, docs/packings.md)
 MIN_CHUNK = 20000  # the longest minimize call (each restarts FIRE)
 MIN_TMAX = 3.0  # FIRE's largest step over the time step (LAMMPS's default 10 is unstable here)
 
@@ -309,8 +308,6 @@ class LammpsDEM:
             cmd(f"fix damp all viscous {viscous!r}")
         if servo == "rate":
             cmd(f"fix box all deform 1 x trate {edot[0]!r} y trate {edot[1]!r} remap x")
-        if damping == "fire":
-            cmd(f"timestep {RELAX_DT * self.dt0!r}")
         chunk = max(check_every, CHECK_STEPS) if check_every > 0 else nsteps
         done, converged, pre = 0, False, "yes"
         damped = damping != "none"
@@ -339,8 +336,6 @@ class LammpsDEM:
                         self.stop_reason = "unjammed"
                         break
         finally:
-            if damping == "fire":
-                cmd(f"timestep {self.dt0!r}")
             if servo == "rate":
                 cmd("unfix box")
             if damped:
