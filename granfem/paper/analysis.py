@@ -163,3 +163,117 @@ def pinv_against_filter(pinv: Run, filtered: Run, orders=(1, 2, 3, 4)) -> list[d
         if row["K_filter"] is not None:
             rows.append(row)
     return rows
+
+
+def signed_deviation(run: Run, quantity: str, what: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(kt/kn, 100 (M - M_exact) / M_exact) where both exist: Fig. 7's deviation panels
+    (negative: the prediction below the exact value, which the stress-based one may be)."""
+    kt_out, out = [], []
+    for kt in run.ratios(**EXACT):
+        exact, value = run.value(quantity, kt, **EXACT), run.value(quantity, kt, **what)
+        if exact and value is not None:
+            kt_out.append(float(kt))
+            out.append(100.0 * (value - exact) / exact)
+    return np.array(kt_out), np.array(out)
+
+
+def below_exact(run: Run, orders=(1, 2, 3, 4), predictor: str = "stress") -> list[dict]:
+    """Every sub-assembly prediction of the run below the exact value (Section 5.2: the
+    stress-based one 'may drop below the true DEM-value'), with its deviation in per cent."""
+    rows = []
+    for m in orders:
+        for quantity in ("K", "G"):
+            kt, dev = signed_deviation(run, quantity, subassembly(m, predictor))
+            rows += [{"kt_over_kn": float(k), "order": m, "quantity": quantity,
+                      "deviation_percent": float(d)} for k, d in zip(kt, dev) if d < 0]
+    return sorted(rows, key=lambda r: (r["quantity"], r["order"], r["kt_over_kn"]))
+
+
+def conditioning(run: Run, kt: float) -> dict:
+    """Fig. 4: per order m, the condition numbers lambda_max / lambda_min of the run's patch
+    matrices (Eq. 16's left-hand side; the records' ``diagnostics.condition``, written with
+    ``analysis.diagnostics``): quantiles, the log10 histogram, the singular count (lambda_min
+    <= 0 in double precision) and the worst patch. Empty without diagnostics."""
+    out = {}
+    for rec in run.select(method="subassembly", predictor="stress", stiffness="local"):
+        cond = (rec.get("diagnostics") or {}).get("condition")
+        if cond is None or not np.isclose(rec["kt_over_kn"], kt, rtol=1e-12, atol=0.0):
+            continue
+        out[int(rec["order"])] = {"quantiles": cond["quantiles"],
+                                  "count_above_1e8": cond["count_above_1e8"],
+                                  "count_singular": cond["count_singular"],
+                                  "histogram": cond["log10_histogram"],
+                                  "patches": sum(cond["log10_histogram"]["counts"])
+                                  + cond["count_singular"],
+                                  "worst": rec["diagnostics"].get("worst")}
+    return dict(sorted(out.items()))
+
+
+def worst_patch(run: Run, order: int, kt: float) -> dict | None:
+    """The worst patch of ``order`` at ``kt`` (``diagnostics.worst``: its centre node) rebuilt
+    from the scene's network: its inner and outer particles, unwrapped around the centre,
+    and the eigenvector of the smallest eigenvalue of its matrix (K restricted to the inner
+    DOFs, Eq. 16), cf. the paper's Fig. 4; ``condition`` recomputed (it must equal the
+    record's), the mode's rotation share (R-bar^2 w^2 of |v|^2) and the share of its energy
+    v^T K v in the normal springs."""
+    from mpi4py import MPI
+
+    from granfem.model.neighbourhood import hop_sets
+    from granfem.paper.packings import network as network_of
+    from granfem.solvers.system import ContactLaw, GlobalSystem
+
+    worst = conditioning(run, kt).get(order, {}).get("worst")
+    if worst is None:
+        return None
+    scene = run.scene.load()
+    nw = network_of(str(run.scene.packing_file), bool(scene["packing"]["filter"]))
+    law = ContactLaw(kn=scene["contact"]["kn"], kt=kt * scene["contact"]["kn"],
+                     lever_arm=scene["contact"]["lever_arm"])
+    system = GlobalSystem(nw, law, MPI.COMM_SELF)
+    d = system.layout.d
+    centre = int(worst["node"])
+    indptr, indices = nw.node_graph
+    inner = np.sort(hop_sets(indptr, indices, [centre], order).members(0))
+    rows, _ = system.rows_and_loads(inner, [])
+    dofs = (inner[:, None] * d + np.arange(d)).ravel()
+    a = rows[:, dofs].toarray()
+    lam, vec = np.linalg.eigh(0.5 * (a + a.T))
+    mode = vec[:, 0].reshape(-1, d)
+    # the patch's contacts (inner to inner or outer) and its outer ring
+    tail, head = nw.contacts.T
+    inside = np.zeros(nw.n_nodes, dtype=bool)
+    inside[inner] = True
+    touching = np.flatnonzero(inside[tail] | inside[head])
+    nodes = np.unique(nw.contacts[touching])
+    # positions unwrapped from the centre along the contacts' branch vectors (periodic box)
+    pos = {centre: nw.position[centre]}
+    frontier = [centre]
+    while frontier:
+        nxt = []
+        for c in touching[np.isin(tail[touching], frontier) | np.isin(head[touching], frontier)]:
+            p, q = nw.contacts[c]
+            if p in pos and q not in pos:
+                pos[q] = pos[p] + nw.branch[c]
+                nxt.append(q)
+            elif q in pos and p not in pos:
+                pos[p] = pos[q] - nw.branch[c]
+                nxt.append(p)
+        frontier = nxt
+    # the mode's energy in the normal and tangential springs of the patch's contacts
+    field = np.zeros((nw.n_nodes, d))
+    field[inner] = mode
+    b = system.kinematics(touching)  # (c, springs, 2d)
+    rel = np.einsum("csk,ck->cs", b, np.concatenate([field[tail[touching]],
+                                                     field[head[touching]]], axis=1))
+    energy = system.springs[None, :] * rel**2
+    rbar = nw.mean_radius
+    rot = float(np.sum((rbar * mode[:, 2]) ** 2)) if d == 3 else 0.0
+    return {"order": order, "kt_over_kn": kt, "centre": centre, "N": len(inner),
+            "inner": inner, "nodes": nodes, "contacts": nw.contacts[touching],
+            "position": {int(k): v for k, v in pos.items()}, "radius": nw.radius,
+            "mode": mode, "lambda_min": float(lam[0]), "lambda_max": float(lam[-1]),
+            "condition": float(lam[-1] / lam[0]) if lam[0] > 0 else float("inf"),
+            "recorded_condition": float(worst["condition"]),
+            "rotation_share": rot / float(np.sum(mode[:, :2] ** 2) + rot),
+            "normal_energy_share": float(energy[:, 0].sum() / energy.sum())
+            if energy.sum() > 0 else None}

@@ -44,8 +44,8 @@ class Run:
 
     def value(self, quantity: str, kt: float, **what) -> float | None:
         """``quantity`` (K, G, ...) of the one record at ``kt`` matching ``what``."""
-        rows = [r for r in self.select(**what) if np.isclose(r["kt_over_kn"], kt, rtol=1e-12,
-                                                            atol=0.0)]
+        rows = [r for r in self.select(**what)  # np.isclose's test, without its cost
+                if abs(r["kt_over_kn"] - kt) <= 1e-12 * abs(kt)]
         if not rows:
             return None
         value = rows[0].get(quantity)

@@ -113,7 +113,7 @@ def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
     sizes = {name: packings.subassembly_sizes(path) for name, path in files.items()}
     bounds = {name: packings.force_bound(path) for name, path in files.items()}
     fits = {name: packings.quadratic_fit(v) for name, v in sizes.items()}
-    coordinations = {name: s["coordination"] for name, s in stats.items()}
+    coordinations = stats  # Γ and history of each packing: the panel titles (figures.title)
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     drawn = [figures.fig3({n: packings.contact_distribution(p) for n, p in files.items()},
@@ -124,6 +124,8 @@ def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
                   figures.fig8(grouped["orders"], coordinations, figs)]
     if grouped.get("moduli"):
         drawn.append(figures.fig7(grouped["moduli"], coordinations, figs))
+    if grouped.get("pinv"):
+        drawn.append(figures.fig4(grouped["pinv"], coordinations, figs))
     if grouped.get("stiffness"):
         drawn += [figures.fig9(grouped["stiffness"], coordinations, figs, bounds),
                   figures.fig10(grouped["stiffness"], coordinations, figs)]

@@ -86,81 +86,88 @@ def draw(runs: dict, coordinations: dict, out: Path) -> list[Path]:
     return drawn
 
 
-def _curve(ax, run, quantity, style, label, loglog=True):
-    kt, values = run.curve(quantity, **EXACT)
+UNSTABLE_LABEL = "unstable with prestress (negative pivots): no equilibrium modulus"
+
+
+def _curve(ax, run, quantity, style, label, loglog=True, what=EXACT):
+    """A curve through the stable ratios only; at the unstable ones (negative pivots of the
+    prestressed global matrix) hollow points, labelled once."""
+    kt, values = run.curve(quantity, **what)
     unstable = set(unstable_ratios(run))
     ok = (kt > 0) & (values > 0) if loglog else np.isfinite(values)
-    good = ok & np.array([k not in unstable for k in kt])
+    good = ok & np.array([k not in unstable for k in kt], dtype=bool)
     bad = ok & ~good
     plot = ax.loglog if loglog else ax.plot
     plot(kt[good], values[good], label=label, **style)  # the line through stable points only
     if bad.any():
         ax.plot(kt[bad], values[bad], "o", mfc="white", color=style["color"], ms=6,
-                label="unstable with prestress (negative pivots)")
+                label=UNSTABLE_LABEL)
 
 
-def fig9(pairs, coordinations, out, figures) -> Path:
-    fig, axes = figures._panels(len(pairs), rows=2, height=3.0)
+def fig9(pairs, stats, out, figures) -> Path:
+    fig, axes = figures._panels(len(pairs), rows=2, height=3.0, legend_rows=1, title_lines=2)
     for col, (with_, without) in enumerate(pairs):
         for row, quantity in enumerate(("K", "G")):
             ax = axes[row][col]
-            _curve(ax, without, quantity, {"color": "black", "lw": 1.8, "marker": ".",
-                                           "ls": "-"}, "exact, the paper's model")
+            _curve(ax, without, quantity, {"color": figures.EXACT_COLOUR, "lw": 1.8,
+                                           "marker": ".", "ls": "-"},
+                   "exact, the paper's model")
             _curve(ax, with_, quantity, {"color": "tab:red", "lw": 1.4, "marker": ".",
                                          "ls": "--"}, "exact, with prestress")
             ax.set_xlabel("kt/kn")
             ax.set_ylabel(f"{quantity}/kn")
-            ax.grid(alpha=0.3, which="both")
-            figures._log_ticks(ax)
+            ax.grid(alpha=0.3, which="major")
+            figures._log_axis(ax, "y")
+            figures._log_axis(ax, "x")
             if row == 0:
-                ax.set_title(figures.title(with_.packing, coordinations.get(with_.packing)),
-                             fontsize=9)
-    handles = {}
-    for ax in axes.ravel():
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    return figures._save(fig, out, "fig9_prestress.png", (list(handles.values()),
-                                                          list(handles)), 3)
+                ax.set_title(figures.title(with_.packing, stats.get(with_.packing), lines=2),
+                             fontsize=8.5)
+    return figures._save(fig, out, "fig9_prestress.png", figures._unique_handles(axes), 3)
 
 
-def fig10(pairs, coordinations, out, figures) -> Path:
+def fig10(pairs, stats, out, figures) -> Path:
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    rows = figures._legend_rows(2 * len(pairs), 2)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0 + figures.LEGEND_ROW * rows))
+    figures._layout(fig, rows)
     for i, (with_, without) in enumerate(pairs):
         for run, ls, label in ((without, "-", ""), (with_, "--", ", prestress")):
             ratio = analysis.shear_over_bulk(run)
             kt, gk = np.array(ratio["kt"]), np.array(ratio["G_over_K"], dtype=float)
-            stable = np.array([k not in set(unstable_ratios(run)) for k in kt])
+            stable = np.array([k not in set(unstable_ratios(run)) for k in kt], dtype=bool)
             pos = (kt > 0) & np.isfinite(gk) & (gk > 0) & stable
             ax.semilogx(kt[pos], gk[pos], ls, marker=".", color=figures.colour(i),
-                        label=figures.title(run.packing, coordinations.get(run.packing)) + label)
+                        label=figures.title(run.packing, stats.get(run.packing)) + label)
     ax.set_xlabel("kt/kn")
     ax.set_ylabel("G/K (exact; unstable points left out)")
-    ax.grid(alpha=0.3, which="both")
+    ax.grid(alpha=0.3, which="major")
+    figures._log_axis(ax, "x")
     return figures._save(fig, out, "fig10_prestress.png", ax.get_legend_handles_labels(), 2)
 
 
-def fig7(sevens, coordinations, out, figures) -> Path:
-    fig, axes = figures._panels(len(sevens), rows=2, height=3.0)
+def fig7(sevens, stats, out, figures) -> Path:
+    """Fig. 7 with prestress: exact and m = 1-4 through the stable ratios; the unstable ones
+    (negative pivots) hollow."""
+    fig, axes = figures._panels(len(sevens), rows=2, height=3.0, legend_rows=2, title_lines=2)
     for col, (with_, without) in enumerate(sevens):
         for row, quantity in enumerate(("K", "G")):
             ax = axes[row][col]
-            ax.plot(*without.curve(quantity, **EXACT), color="black", lw=1.0, ls=":",
-                    label="exact, the paper's model")
-            ax.plot(*with_.curve(quantity, **EXACT), color="black", lw=1.8,
-                    label="exact, with prestress")
+            ax.plot(*without.curve(quantity, **EXACT), color=figures.EXACT_COLOUR, lw=1.0,
+                    ls=":", label="exact, the paper's model")
+            _curve(ax, with_, quantity, {"color": figures.EXACT_COLOUR, "lw": 1.8, "ls": "-"},
+                   "exact, with prestress", loglog=False)
             for m in (1, 2, 3, 4):
-                ax.plot(*with_.curve(quantity, **subassembly(m)), "-o", ms=3, lw=1.0,
-                        color=figures.ORDER_COLOURS[m], label=f"m = {m}, with prestress")
+                _curve(ax, with_, quantity, {"color": figures.ORDER_COLOURS[m], "lw": 1.0,
+                                             "ls": "-", "marker": "o", "ms": 3},
+                       f"m = {m}, with prestress", loglog=False, what=subassembly(m))
             ax.set_xlabel("kt/kn")
             ax.set_ylabel(f"{quantity}/kn")
             ax.grid(alpha=0.3)
             if row == 0:
-                ax.set_title(figures.title(with_.packing, coordinations.get(with_.packing)),
-                             fontsize=9)
-    return figures._save(fig, out, "fig7_prestress.png", axes[0][0].get_legend_handles_labels(),
-                         3)
+                ax.set_title(figures.title(with_.packing, stats.get(with_.packing), lines=2),
+                             fontsize=8.5)
+    return figures._save(fig, out, "fig7_prestress.png", figures._unique_handles(axes), 3)
 
 
 def markdown(summary_: dict) -> list[str]:
