@@ -23,7 +23,7 @@ from mpi4py import MPI
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "data" / "paper_quick_reference.json"
-FIGURES = ("fig3_contact_distribution.png", "fig5_subassembly_size.png",
+FIGURES = ("fig3_contact_distribution.png", "fig4_near_singular.png", "fig5_subassembly_size.png",
            "fig6_energy_stress.png", "fig7_moduli.png", "fig8_average_stiffness.png",
            "fig9_small_kt.png", "fig10_G_over_K.png", "fig7_prestress.png",
            "fig9_prestress.png", "fig10_prestress.png")
@@ -161,6 +161,78 @@ def test_the_papers_physics(quick):
         n = np.array(list(v["N_avg"].values()))
         residual = n - np.polyval(v["fit"], m)
         assert np.max(np.abs(residual)) < 0.02 * n.max(), name
+
+
+def test_fig4_rebuilds_the_records_worst_patch(quick):
+    """Fig. 4 rebuilds the worst patch of m = 2 from the pinv scene's network (unfiltered) at
+    its kt/kn: its condition number equals the one the run recorded (1e-6 relative; a
+    singular patch both times), and every patch is counted once in the histogram."""
+    _, summary = quick
+    assert set(summary["conditioning"]) == {"G353_N2000", "G408_N2000"}
+    for name, c in summary["conditioning"].items():
+        w = c["worst_patch"]
+        if w["singular"] or not np.isfinite(w["recorded_condition"]):
+            assert w["singular"] and w["recorded_condition"] > 1e12, name
+        else:
+            np.testing.assert_allclose(w["condition"], w["recorded_condition"], rtol=1e-6,
+                                       err_msg=name)
+        n_nodes = summary["packings"][name]["N"]
+        for m, o in c["orders"].items():
+            assert 0 < o["patches"] <= n_nodes, (name, m)
+            assert o["quantiles"]["median"] <= o["quantiles"]["p99"] <= o["quantiles"]["max"]
+    # the 2,000-disk Γ 3.53 network before filtering: no singular patch, the worst at m = 2
+    # of the paper's order of magnitude (its Fig. 4: 1300)
+    g353 = summary["conditioning"]["G353_N2000"]
+    assert g353["orders"]["2"]["count_singular"] == 0
+    assert 1e3 < g353["worst_patch"]["condition"] < 1e4
+
+
+def test_fig3_bins_hold_the_count():
+    """Fig. 3's bins: the paper's 1 degree where it holds BIN_COUNT directions (50,000
+    disks), wider at 2,000 disks; merging bins keeps E(theta) a density."""
+    from granfem.paper.figures import BIN_COUNT, bin_width, rebin
+
+    assert bin_width(90_000) == 1
+    width = bin_width(3279)  # the 2,000-disk Γ 3.53 network
+    assert 360 % width == 0 and 2 * 3279 * width / 360 >= BIN_COUNT
+    assert 2 * 3279 * (width - 1) / 360 < BIN_COUNT or 360 % (width - 1)
+    theta = (np.arange(360) + 0.5) * np.pi / 180
+    e = np.random.default_rng(0).uniform(0, 1, 360)
+    e /= e.sum() * np.pi / 180
+    merged_theta, merged = rebin(theta, e, width)
+    assert len(merged) == 360 // width
+    np.testing.assert_allclose(merged.sum() * width * np.pi / 180, 1.0, rtol=1e-12)
+    np.testing.assert_allclose(merged_theta[0], width / 2 * np.pi / 180, rtol=1e-12)
+
+
+def test_predictions_below_the_exact_value_are_listed():
+    """Fig. 7's hollow points and tables.md's list: every stress-based prediction below the
+    exact value, none above it."""
+    from granfem.paper.analysis import below_exact, signed_deviation
+    from granfem.paper.collect import Run
+
+    records = [{"method": "global", "predictor": "stress", "kt_over_kn": kt, "K": 1.0, "G": g}
+               for kt, g in ((0.01, 0.1), (0.5, 0.4))]
+    records += [{"method": "subassembly", "order": 4, "predictor": "stress",
+                 "stiffness": "local", "kt_over_kn": kt, "K": k, "G": g}
+                for kt, k, g in ((0.01, 1.1, 0.004), (0.5, 0.99, 0.5))]
+    run = Run(scene=None, records=records)
+    rows = below_exact(run, orders=(4,))
+    assert [(r["quantity"], r["kt_over_kn"]) for r in rows] == [("G", 0.01), ("K", 0.5)]
+    np.testing.assert_allclose([r["deviation_percent"] for r in rows], [-96.0, -1.0],
+                               rtol=1e-12)
+    kt, dev = signed_deviation(run, "G", {"method": "subassembly", "order": 4,
+                                          "predictor": "stress", "stiffness": "local"})
+    np.testing.assert_allclose(dev, [-96.0, 25.0], rtol=1e-12)
+
+
+def test_titles_name_the_packing_by_its_coordination_and_history(quick):
+    from granfem.paper.figures import title
+
+    _, summary = quick
+    text = title("G408f_N2000", summary["packings"]["G408f_N2000"])
+    assert text == "Γ = 4.08, frictional compression (μ = 0.1), 2,000 disks"
+    assert "G408" not in title("G408_N2000", summary["packings"]["G408_N2000"])
 
 
 if __name__ == "__main__" and "--write" in sys.argv:

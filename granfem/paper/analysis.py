@@ -7,12 +7,17 @@ cent: 100 |M - M_exact| / M_exact, averaged over the kt/kn of a moduli scene (Se
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from granfem.paper.collect import AFFINE, EQ21, EXACT, Run, subassembly
 
 SLOPE_RANGE = (1e-6, 1e-3)   # Fig. 9's small-kt range for the slope of log K against log kt
 SMALL_KT = 1e-4              # G/K at kt/kn <= this is the 'constant' small-kt value (Fig. 10)
+# Fig. 4: a patch is numerically singular where lambda_min / lambda_max is within ten
+# round-offs of zero (the kernel counts lambda_min <= 0 as singular; both are)
+SINGULAR_CONDITION = 1.0 / (10.0 * np.finfo(float).eps)
 
 
 def relative_deviation(run: Run, quantity: str, what: dict, kt_min: float = 0.0) -> np.ndarray:
@@ -155,6 +160,11 @@ def pinv_against_filter(pinv: Run, filtered: Run, orders=(1, 2, 3, 4)) -> list[d
                     rows.append(row)
     for kt in pinv.ratios(**EXACT):  # the exact moduli of the two networks
         row = {"kt_over_kn": float(kt), "order": "exact", "predictor": "stress"}
+        for label, run in (("pinv", pinv), ("filter", filtered)):
+            rec = [r for r in run.select(**EXACT) if r["kt_over_kn"] == kt]
+            # a mechanism? the exact (generic) count and MUMPS's null pivots, per network
+            row[f"floppy_modes_exact_{label}"] = rec[0].get("floppy_modes_exact") if rec else None
+            row[f"null_pivots_{label}"] = rec[0].get("floppy_modes") if rec else None
         for quantity in ("K", "G"):
             a, b = pinv.value(quantity, kt, **EXACT), filtered.value(quantity, kt, **EXACT)
             row[f"{quantity}_pinv"], row[f"{quantity}_filter"] = a, b
@@ -216,22 +226,28 @@ def worst_patch(run: Run, order: int, kt: float) -> dict | None:
     DOFs, Eq. 16), cf. the paper's Fig. 4; ``condition`` recomputed (it must equal the
     record's), the mode's rotation share (R-bar^2 w^2 of |v|^2) and the share of its energy
     v^T K v in the normal springs."""
+    worst = conditioning(run, kt).get(order, {}).get("worst")
+    if worst is None:
+        return None
+    return {**_rebuilt_patch(run.scene, order, kt, int(worst["node"])),
+            "recorded_condition": float(worst["condition"])}
+
+
+@lru_cache(maxsize=8)
+def _rebuilt_patch(paper_scene, order: int, kt: float, centre: int) -> dict:
+    """worst_patch's geometry and mode (cached: Fig. 4 and the summary both ask)."""
     from mpi4py import MPI
 
     from granfem.model.neighbourhood import hop_sets
     from granfem.paper.packings import network as network_of
     from granfem.solvers.system import ContactLaw, GlobalSystem
 
-    worst = conditioning(run, kt).get(order, {}).get("worst")
-    if worst is None:
-        return None
-    scene = run.scene.load()
-    nw = network_of(str(run.scene.packing_file), bool(scene["packing"]["filter"]))
+    scene = paper_scene.load()
+    nw = network_of(str(paper_scene.packing_file), bool(scene["packing"]["filter"]))
     law = ContactLaw(kn=scene["contact"]["kn"], kt=kt * scene["contact"]["kn"],
                      lever_arm=scene["contact"]["lever_arm"])
     system = GlobalSystem(nw, law, MPI.COMM_SELF)
     d = system.layout.d
-    centre = int(worst["node"])
     indptr, indices = nw.node_graph
     inner = np.sort(hop_sets(indptr, indices, [centre], order).members(0))
     rows, _ = system.rows_and_loads(inner, [])
@@ -273,7 +289,7 @@ def worst_patch(run: Run, order: int, kt: float) -> dict | None:
             "position": {int(k): v for k, v in pos.items()}, "radius": nw.radius,
             "mode": mode, "lambda_min": float(lam[0]), "lambda_max": float(lam[-1]),
             "condition": float(lam[-1] / lam[0]) if lam[0] > 0 else float("inf"),
-            "recorded_condition": float(worst["condition"]),
+            "singular": not lam[0] * SINGULAR_CONDITION > lam[-1],
             "rotation_share": rot / float(np.sum(mode[:, :2] ** 2) + rot),
             "normal_energy_share": float(energy[:, 0].sum() / energy.sum())
             if energy.sum() > 0 else None}

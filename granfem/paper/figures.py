@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 from matplotlib import ticker  # noqa: E402
 from matplotlib.legend_handler import HandlerTuple  # noqa: E402
 
-from granfem.paper import analysis  # noqa: E402
+from granfem.paper import analysis, reference  # noqa: E402
 from granfem.paper.collect import EQ21, EXACT, Run, subassembly  # noqa: E402
 
 DPI = 130
@@ -196,7 +196,8 @@ def fig3(distributions: dict, stats: dict, out: Path) -> Path:
                  fig.axes[0].get_legend_handles_labels(), 3)
 
 
-def fig4(runs: list[Run], stats: dict, out: Path, kt: float = 0.5, order: int = 2) -> Path:
+def fig4(runs: list[Run], stats: dict, out: Path, kt: float = reference.FIG4_KT,
+         order: int = reference.FIG4_ORDER) -> Path:
     """The paper's Fig. 4 from the pinv scenes (every contact kept, the network before
     Section 4's filtering): top, the distribution of the patches' condition numbers per
     order m; bottom, the worst patch of order ``order`` (the paper's m = 2) and the
@@ -218,7 +219,7 @@ def fig4(runs: list[Run], stats: dict, out: Path, kt: float = 0.5, order: int = 
         ax.set_xlim(0, top)
         ticks = list(range(0, int(top) - 1, 4))
         ax.set_xticks(ticks + [top - 0.5], [str(t) for t in ticks] + ["sing."])
-        ax.axvline(np.log10(1300), color="k", ls=":", lw=1.0,
+        ax.axvline(np.log10(reference.FIG4_CONDITION), color="k", ls=":", lw=1.0,
                    label="the paper's Fig. 4 patch (1300)")
         ax.set_yscale("log")
         ax.set_xlabel("log10 λmax/λmin of the patch matrix (sing.: λmin <= 0)")
@@ -232,8 +233,8 @@ def fig4(runs: list[Run], stats: dict, out: Path, kt: float = 0.5, order: int = 
             ax.set_axis_off()
             continue
         _draw_patch(ax, patch)
-        cond_text = ("singular" if not np.isfinite(patch["condition"])
-                     else f"λmax/λmin = {patch['condition']:.3g}")
+        cond_text = (f"numerically singular (λmax/λmin {patch['condition']:.2g})"
+                     if patch["singular"] else f"λmax/λmin = {patch['condition']:.3g}")
         ax.set_title(f"worst patch, m = {order}: N = {patch['N']}, {cond_text}\n"
                      f"its smallest mode: {100 * patch['rotation_share']:.0f} % rotation, "
                      f"{100 * (patch['normal_energy_share'] or 0):.0f} % of the energy in "

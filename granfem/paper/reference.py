@@ -40,6 +40,12 @@ PINV_DIFFERENCE_PERCENT = 0.1
 # Section 5.1 / Fig. 6 (Γ 4.08, kt/kn 0.5): every prediction lies above the exact value and
 # the stress-based ones are closer to it. Section 5.3 / Fig. 8: the average stiffness is worse
 # except for m = 1, and hardly improves for m >= 2.
+# Section 4 / Fig. 4: a near-singular sub-assembly of order m = 2 with condition number
+# (largest over smallest eigenvalue of Eq. 16's matrix) 1300; kt/kn is not stated (ours: 0.5,
+# the ratio every pinv scene runs).
+FIG4_CONDITION = 1300.0
+FIG4_ORDER = 2
+FIG4_KT = 0.5
 FIG6_KT = 0.5
 FIG8_KT = 0.5
 

@@ -39,12 +39,29 @@ def summary(runs: dict, packing_stats: dict, structure: dict, sizes: dict,
             "force_bound": (bounds or {}).get(run.packing)}
     out["stiffness"] = stiffness
     out["fig6"] = {run.packing: analysis.fig6_checks(run) for run in runs.get("orders", [])}
+    out["below_exact"] = {run.packing: analysis.below_exact(run)
+                          for run in runs.get("moduli", [])}
+    out["conditioning"] = {run.packing: _conditioning(run) for run in runs.get("pinv", [])
+                           if analysis.conditioning(run, reference.FIG4_KT)}
     out["pinv"] = {}
     for run in runs.get("pinv", []):
         filtered = matching(runs.get("moduli", []), run.packing)
         if filtered is not None:
             out["pinv"][run.packing] = analysis.pinv_against_filter(run, filtered)
     return out
+
+
+def _conditioning(run) -> dict:
+    """Fig. 4's numbers: per order the condition quantiles, counts and the worst patch, and
+    the worst patch of the paper's order rebuilt (its mode's shares)."""
+    table = analysis.conditioning(run, reference.FIG4_KT)
+    patch = analysis.worst_patch(run, reference.FIG4_ORDER, reference.FIG4_KT)
+    keep = ("order", "centre", "N", "condition", "singular", "recorded_condition", "lambda_min",
+            "lambda_max", "rotation_share", "normal_energy_share")
+    return {"kt_over_kn": reference.FIG4_KT,
+            "orders": {m: {k: v for k, v in c.items() if k != "histogram"}
+                       for m, c in table.items()},
+            "worst_patch": None if patch is None else {k: patch[k] for k in keep}}
 
 
 def _csv(rows: list[dict]) -> str:
