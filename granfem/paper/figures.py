@@ -6,7 +6,8 @@ packing named by its Γ and history (``title``), not by its file.
 The exact value (the global solve, the paper's "DEM") is blue, as the paper's Fig. 6 caption
 calls it, in every figure. Margins are fixed in inches (``_layout``) rather than fitted by
 matplotlib's tight layout, which measured every tick label of every panel once more before
-the figure was drawn (about 40 % of the drawing time)."""
+the figure was drawn (about 40 % of the drawing time), titles sit at a fixed height and log
+axes carry no minor ticks unless they span a single decade."""
 
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+# titles at a fixed height: matplotlib otherwise measures every panel's axis labels once more
+# to place each title (a quarter of the drawing time)
+matplotlib.rcParams["axes.titley"] = 1.0
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import ticker  # noqa: E402
@@ -135,10 +139,8 @@ def _log_axis(ax, axis: str = "y"):
         which.set_minor_locator(ticker.LogLocator(subs=(2.0, 5.0), numticks=12))
         which.set_minor_formatter(ticker.FuncFormatter(lambda v, _: _sci(v)))
         ax.tick_params(axis=axis, which="minor", labelsize=7.5)
-    else:
-        which.set_minor_locator(ticker.LogLocator(subs=(2.0, 5.0) if step == 1 else (),
-                                                  numticks=12))
-        which.set_minor_formatter(ticker.NullFormatter())
+    else:  # no minor ticks: each costs a tick object and a text extent when drawn
+        which.set_minor_locator(ticker.NullLocator())
 
 
 def bin_width(contacts: int, target: int = BIN_COUNT) -> int:
