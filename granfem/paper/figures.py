@@ -206,7 +206,7 @@ def fig4(runs: list[Run], stats: dict, out: Path, kt: float = reference.FIG4_KT,
     eigenvector of its smallest eigenvalue, displacements as arrows and rotations as dotted
     radii turned from the horizontal."""
     runs = [r for r in runs if analysis.conditioning(r, kt)]
-    fig, axes = _panels(max(len(runs), 1), rows=2, width=4.4, height=3.8, legend_rows=2,
+    fig, axes = _panels(max(len(runs), 1), rows=2, width=5.0, height=3.8, legend_rows=2,
                         title_lines=3)
     for col, run in enumerate(runs):
         info = stats.get(run.packing)
@@ -224,7 +224,7 @@ def fig4(runs: list[Run], stats: dict, out: Path, kt: float = reference.FIG4_KT,
         ax.axvline(np.log10(reference.FIG4_CONDITION), color="k", ls=":", lw=1.0,
                    label="the paper's Fig. 4 patch (1300)")
         ax.set_yscale("log")
-        ax.set_xlabel("log10 λmax/λmin of the patch matrix (sing.: λmin <= 0)")
+        ax.set_xlabel("log10 λmax/λmin of a patch (sing.: λmin ≤ 0)")
         ax.set_ylabel("patches")
         ax.grid(alpha=0.3)
         ax.set_title(f"{title(run.packing, info)}\nbefore filtering, kt/kn = {kt:g}: "
@@ -235,7 +235,7 @@ def fig4(runs: list[Run], stats: dict, out: Path, kt: float = reference.FIG4_KT,
             ax.set_axis_off()
             continue
         _draw_patch(ax, patch)
-        cond_text = (f"numerically singular (λmax/λmin {patch['condition']:.2g})"
+        cond_text = (f"singular (λmax/λmin {patch['condition']:.2g})"
                      if patch["singular"] else f"λmax/λmin = {patch['condition']:.3g}")
         ax.set_title(f"worst patch, m = {order}: N = {patch['N']}, {cond_text}\n"
                      f"its smallest mode: {100 * patch['rotation_share']:.0f} % rotation, "
