@@ -79,12 +79,12 @@ def _layout(fig, legend_rows: int = 0, title_lines: int = 1, wspace: float = 0.3
 
 
 def _panels(n: int, rows: int = 1, width: float = 3.6, height: float = 3.2, legend_rows=1,
-            title_lines: int = 1, sharex: bool = False):
+            title_lines: int = 1, sharex: bool = False, left: float = LEFT):
     """A figure of ``rows`` x ``n`` panels, sized so that each panel keeps its size."""
     extra = BOTTOM + LEGEND_ROW * legend_rows + TOP + 0.15 * (title_lines - 1)
     fig, axes = plt.subplots(rows, n, figsize=(max(width * n, MIN_WIDTH), height * rows + extra),
                              squeeze=False, sharex=sharex)
-    _layout(fig, legend_rows, title_lines)
+    _layout(fig, legend_rows, title_lines, left=left)
     return fig, axes
 
 
@@ -369,7 +369,7 @@ def fig7(runs: list[Run], stats: dict, out: Path, orders=(1, 2, 3, 4)) -> Path:
     """K and G against kt/kn (exact, Eq. 21, m = 1-4 stress-based; hollow points: below the
     exact value), and below them the signed relative deviations from the exact value (a
     symmetric log axis, linear within +-1 %), where differences of 1 % show."""
-    fig, axes = _panels(len(runs), rows=4, height=2.7, legend_rows=2, title_lines=2)
+    fig, axes = _panels(len(runs), rows=4, height=2.7, legend_rows=2, title_lines=2, left=0.95)
     for col, run in enumerate(runs):
         for row, quantity in enumerate(("K", "G")):
             ax = axes[row][col]
