@@ -291,5 +291,6 @@ def _rebuilt_patch(paper_scene, order: int, kt: float, centre: int) -> dict:
             "condition": float(lam[-1] / lam[0]) if lam[0] > 0 else float("inf"),
             "singular": not lam[0] * SINGULAR_CONDITION > lam[-1],
             "rotation_share": rot / float(np.sum(mode[:, :2] ** 2) + rot),
+            # of a (numerically) null mode the energy is round-off: no share then
             "normal_energy_share": float(energy[:, 0].sum() / energy.sum())
-            if energy.sum() > 0 else None}
+            if energy.sum() > 0 and lam[0] * SINGULAR_CONDITION > lam[-1] else None}

@@ -237,10 +237,11 @@ def fig4(runs: list[Run], stats: dict, out: Path, kt: float = reference.FIG4_KT,
         _draw_patch(ax, patch)
         cond_text = (f"singular (λmax/λmin {patch['condition']:.2g})"
                      if patch["singular"] else f"λmax/λmin = {patch['condition']:.3g}")
+        energy = ("" if patch["normal_energy_share"] is None else
+                  f", {100 * patch['normal_energy_share']:.0f} % of its energy in normal springs")
         ax.set_title(f"worst patch, m = {order}: N = {patch['N']}, {cond_text}\n"
-                     f"its smallest mode: {100 * patch['rotation_share']:.0f} % rotation, "
-                     f"{100 * (patch['normal_energy_share'] or 0):.0f} % of the energy in "
-                     f"normal springs", fontsize=8.5)
+                     f"its {'null' if patch['singular'] else 'smallest'} mode: "
+                     f"{100 * patch['rotation_share']:.0f} % rotation{energy}", fontsize=8.5)
     handles, labels = _unique_handles(axes)
     return _save(fig, out, "fig4_near_singular.png", (handles, labels), 4)
 

@@ -187,9 +187,10 @@ def conditioning_section(summary: dict) -> list[str]:
                       f"N = {w['N']}, λmax/λmin = {_num(w['condition'])}"
                       f"{' (numerically singular)' if w['singular'] else ''} (the record: "
                       f"{_num(w['recorded_condition'])}); its smallest mode is "
-                      f"{100 * w['rotation_share']:.0f} % rotation (R̄² w² of |v|²), "
-                      f"{100 * (w['normal_energy_share'] or 0):.0f} % of its energy in "
-                      f"normal springs.", ""]
+                      f"{100 * w['rotation_share']:.0f} % rotation (R̄² w² of |v|²)"
+                      + ("" if w["normal_energy_share"] is None else
+                         f", {100 * w['normal_energy_share']:.0f} % of its energy in normal "
+                         f"springs") + ".", ""]
     return lines
 
 
