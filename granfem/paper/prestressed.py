@@ -149,7 +149,7 @@ def fig10(pairs, stats, out, figures) -> Path:
 def fig7(sevens, stats, out, figures) -> Path:
     """Fig. 7 with prestress: exact and m = 1-4 through the stable ratios; the unstable ones
     (negative pivots) hollow."""
-    fig, axes = figures._panels(len(sevens), rows=2, height=3.0, legend_rows=2, title_lines=2)
+    fig, axes = figures._panels(len(sevens), rows=2, height=3.0, legend_rows=4, title_lines=2)
     for col, (with_, without) in enumerate(sevens):
         for row, quantity in enumerate(("K", "G")):
             ax = axes[row][col]
@@ -167,7 +167,7 @@ def fig7(sevens, stats, out, figures) -> Path:
             if row == 0:
                 ax.set_title(figures.title(with_.packing, stats.get(with_.packing), lines=2),
                              fontsize=8.5)
-    return figures._save(fig, out, "fig7_prestress.png", figures._unique_handles(axes), 3)
+    return figures._save(fig, out, "fig7_prestress.png", figures._unique_handles(axes), 2)
 
 
 def markdown(summary_: dict) -> list[str]:
