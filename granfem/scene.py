@@ -322,21 +322,28 @@ def _viewer_value(src, field, value: str, out_dir: Path) -> str:
 
 
 def load(path) -> dict:
-    """Read, validate and resolve a scene file."""
+    """Read, validate and resolve a scene file (UTF-8, a byte-order mark allowed)."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "file", "an existing scene file (TOML)") from None
-    except IsADirectoryError:
-        raise InputError(path, "file", "a scene file (TOML), got a directory") from None
+        if not path.is_file():  # a device (/dev/zero) or a pipe would be read forever
+            what = ("an existing scene file (TOML)" if not path.exists() else
+                    "a scene file (TOML), got a directory" if path.is_dir() else
+                    "a regular scene file (TOML), got a device, pipe or socket")
+            raise InputError(path, "file", what)
+        raw = tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except PermissionError:
         raise InputError(path, "file", "a readable scene file (permission denied)") from None
+    except OSError as exc:
+        raise InputError(path, "file", f"a readable scene file ({exc.strerror or exc})") \
+            from None
     except UnicodeDecodeError as exc:
         raise InputError(path, "file", f"UTF-8 text (TOML), got bytes that are not UTF-8 "
                          f"at offset {exc.start}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(path, "file", f"valid TOML ({exc})") from None
+    except RecursionError:
+        raise InputError(path, "file", "valid TOML nested to a sane depth (tables or arrays "
+                         "nested too deeply to parse)") from None
     return resolve(raw, source=path, base_dir=path.parent)
 
 

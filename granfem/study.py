@@ -18,6 +18,7 @@ import numpy as np
 from mpi4py import MPI
 
 import granfem
+from granfem import resources
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy
@@ -157,7 +158,8 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
     phases = phases or Phases()
     log = Log(comm)
     out_dir = Path(scene["output"]["dir"])
-    with phases("read"):
+    with phases("read"):  # the memory the scene needs, from the packing's header: first
+        agreed(comm, resources.check_scene, scene, resources.ranks_on_machine(comm))
         packing = load_packing(scene, comm)
     with phases("filter"):
         result = filter_contacts(packing.n_particles, packing.contacts,
@@ -165,6 +167,10 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
     with phases("network"):
         network = agreed(comm, model_network, packing, result)
         pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")
+        if "subassembly" in scene["analysis"]["methods"]:
+            for line in agreed(comm, resources.check_orders, network,
+                               scene["analysis"]["orders"]):
+                log(f"  {line}")
         key = fingerprint(scene, packing)
         for message in packing_warnings(packing):
             log.warn(message)

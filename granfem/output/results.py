@@ -49,10 +49,27 @@ def _plain(value):
     if isinstance(value, np.ndarray):
         return _plain(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return _plain(value.item())
     if isinstance(value, float) and not np.isfinite(value):
         return None if np.isnan(value) else ("inf" if value > 0 else "-inf")
     return value
+
+
+def _fallback(value):
+    """What ``json.dumps`` cannot write, as text: metadata (a packing's attributes, a
+    library's version object) must never cost the results (bytes are decoded, anything else
+    is its ``str``)."""
+    if isinstance(value, (bytes, bytearray, np.bytes_)):
+        return bytes(value).decode("utf-8", errors="replace")
+    if isinstance(value, (set, frozenset)):
+        return sorted(_plain(list(value)), key=str)
+    return str(value)
+
+
+def to_json(data) -> str:
+    """``data`` as JSON text: numpy values as plain numbers, non-finite floats as None or
+    "inf", anything else JSON cannot hold as text (:func:`_fallback`)."""
+    return json.dumps(_plain(data), indent=1, default=_fallback)
 
 
 def record_key(record: dict) -> tuple:
@@ -73,6 +90,5 @@ def to_csv(records: list[dict]) -> str:
 def write_results(out_dir, records: list[dict], metadata: dict) -> None:
     """Write results.json first and results.csv second, each atomically."""
     out_dir = Path(out_dir)
-    atomic_write(out_dir / "results.json",
-                 json.dumps(_plain({"metadata": metadata, "records": records}), indent=1))
+    atomic_write(out_dir / "results.json", to_json({"metadata": metadata, "records": records}))
     atomic_write(out_dir / "results.csv", to_csv(records))

@@ -24,6 +24,7 @@ array carries the metadata when present). Files are written atomically.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -80,6 +81,11 @@ class Packing:
             raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
         if n == 0:
             raise InputError(src, "x", "at least one particle, got an empty array")
+        for name, arr in (("box", box), ("x", x), ("r", r)):
+            if np.max(np.abs(arr)) > LENGTH_LIMIT:
+                raise InputError(src, name, f"lengths within {LENGTH_LIMIT:g} (their squares "
+                                 f"and products must stay finite), got up to "
+                                 f"{np.max(np.abs(arr)):.3g}")
         bad = np.flatnonzero(r <= 0)
         if bad.size:
             raise InputError(src, "r", f"radii > 0, got r[{bad[0]}] = {r[bad[0]]}")
@@ -211,70 +217,223 @@ def _check_geometry(src, x, r, box):
                          f"{x[pairs[0, 0]].tolist()}")
 
 
-def read_packing(path) -> Packing:
-    """Read and validate a packing from ``.h5``/``.hdf5`` or ``.npz``."""
+@dataclass(frozen=True)
+class Header:
+    """What a packing file holds, read from its header without reading its arrays: each
+    array's shape and dtype (HDF5 dataset headers, NPZ member headers)."""
+
+    path: Path
+    arrays: dict  # name -> (shape tuple, numpy dtype)
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.arrays["x"][0][0])
+
+    @property
+    def n_contacts(self) -> int:
+        return int(self.arrays["contacts"][0][0])
+
+    def to_read(self) -> list[str]:
+        """The arrays a read takes: the required and named optional ones, and any other
+        optional array no larger than :data:`EXTRA_VALUES_PER_ROW` values per particle
+        and contact (an array beyond that is left unread: a small file may announce a
+        huge, never written dataset)."""
+        limit = EXTRA_VALUES_PER_ROW * (self.n_particles + self.n_contacts + 1)
+        return [name for name, (shape, _) in self.arrays.items()
+                if name in REQUIRED + OPTIONAL or math.prod(shape) <= limit]
+
+    def unread(self) -> dict:
+        """Optional arrays left unread (name -> shape)."""
+        keep = set(self.to_read())
+        return {name: list(shape) for name, (shape, _) in self.arrays.items()
+                if name not in keep}
+
+    def nbytes(self) -> int:
+        """Bytes of the arrays a read takes, as float64/int64 (what validation makes)."""
+        return sum(8 * math.prod(self.arrays[name][0]) for name in self.to_read())
+
+    def check(self) -> Header:
+        """Required arrays present, shapes consistent (checked before reading any)."""
+        src = self.path
+        missing = [name for name in REQUIRED if name not in self.arrays]
+        if missing:
+            raise InputError(src, missing[0], f"a required array (file has "
+                             f"{sorted(self.arrays)})")
+        shape = {name: self.arrays[name][0] for name in REQUIRED + OPTIONAL
+                 if name in self.arrays}
+        n = shape["x"][0] if len(shape["x"]) == 2 else None
+        m = shape["contacts"][0] if len(shape["contacts"]) == 2 else None
+        expected = {"box": ((2,), "(2,)"), "x": ((n, 2), "(N, 2)"),
+                    "r": ((n,), f"(N,) with N = len(x) = {n}"),
+                    "contacts": ((m, 2), "(M, 2)"),
+                    "shift": ((m, 2), f"(M, 2) with M = len(contacts) = {m}"),
+                    "fn": ((m,), f"(M,) = ({m},)"), "ft": ((m,), f"(M,) = ({m},)"),
+                    "filter_keep": ((m,), f"(M,) = ({m},)")}
+        for name in ("box", "x", "r", "contacts", "shift") + OPTIONAL:
+            if name not in shape:
+                continue
+            want, text = expected[name]
+            if len(shape[name]) != len(want) or any(w is not None and w != g
+                                                     for w, g in zip(want, shape[name])):
+                if name == "shift" and shape[name] == (0,) and m == 0:
+                    continue  # an empty (0,) array: no contacts
+                raise InputError(src, name, f"shape {text}, got {tuple(shape[name])}")
+        return self
+
+
+OPTIONAL = ("fn", "ft", "filter_keep")  # optional arrays with a meaning: read when present
+EXTRA_VALUES_PER_ROW = 16  # other optional arrays: read up to this many values per row
+LENGTH_LIMIT = 1e100  # |x|, r, box: squares and products of lengths must stay finite
+
+
+def read_header(path) -> Header:
+    """The :class:`Header` of a ``.h5``/``.npz`` packing: shapes and dtypes, no data read."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file", "an existing HDF5 (.h5) or NPZ (.npz) packing file")
-    arrays, attrs = _read_arrays(path)
-    missing = [name for name in REQUIRED if name not in arrays]
-    if missing:
-        raise InputError(path, missing[0], f"a required array (file has {sorted(arrays)})")
-    extra = {k: v for k, v in arrays.items() if k not in REQUIRED}
-    packing = Packing(*(arrays[k] for k in REQUIRED), extra=extra, attrs=attrs, source=str(path))
-    return packing.validate()
-
-
-def _read_arrays(path: Path):
+    _check_regular(path, "an existing HDF5 (.h5) or NPZ (.npz) packing file")
     try:
         with open(path, "rb") as f:
             magic = f.read(8)
     except OSError as exc:
         raise InputError(path, "file", f"a readable packing file ({exc.strerror})") from None
     if magic == b"\x89HDF\r\n\x1a\n":
-        return _read_hdf5(path)
+        return Header(path, _hdf5_shapes(path)).check()
     if magic[:4] == b"PK\x03\x04":
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {name: npz[name] for name in npz.files}
-        except (ValueError, zipfile.BadZipFile, OSError, EOFError) as exc:
-            raise InputError(path, "file", f"a readable NPZ archive ({exc})") from None
-        attrs = _json_attr(path, "attrs_json", arrays.pop("attrs_json")) if "attrs_json" in \
-            arrays else {}
-        return arrays, attrs
+        return Header(path, _npz_shapes(path)).check()
     raise InputError(path, "file", "an HDF5 or NPZ file (its first bytes are neither)")
 
 
-def _read_hdf5(path: Path):
+def _check_regular(path: Path, what: str):
+    """A regular file (a device such as /dev/zero would be read forever, a folder not)."""
+    if not path.exists():
+        raise InputError(path, "file", what)
+    if not path.is_file():
+        raise InputError(path, "file", f"{what}; this is not a regular file (a folder, a "
+                         f"device or a pipe)")
+
+
+def _hdf5_shapes(path: Path) -> dict:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as h5:
+            return {name: (tuple(int(s) for s in item.shape), item.dtype)
+                    for name, item in h5.items() if isinstance(item, h5py.Dataset)
+                    and item.shape is not None}
+    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+        raise InputError(path, "file", f"a readable HDF5 file (corrupt or truncated? "
+                         f"{_first_line(exc)})") from None
+
+
+def _npz_shapes(path: Path) -> dict:
+    """Shapes from each member's .npy header (only its first bytes are inflated)."""
+    out = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    shape, _, dtype = np.lib.format._read_array_header(f, version)
+                out[info.filename[:-len(".npy")]] = (tuple(int(s) for s in shape), dtype)
+    except (ValueError, zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise InputError(path, "file", f"a readable NPZ archive ({_first_line(exc)})") from None
+    return out
+
+
+def _first_line(exc) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def read_packing(path) -> Packing:
+    """Read and validate a packing from ``.h5``/``.hdf5`` or ``.npz``: its header first
+    (shapes checked, the memory it needs against the machine's, granfem.resources), then
+    the arrays the format names (:meth:`Header.to_read`)."""
+    from granfem import resources
+
+    header = read_header(path)
+    resources.check_packing_read(header)
+    path = header.path
+    arrays, attrs = _read_arrays(path, header.to_read())
+    unread = header.unread()
+    if unread:
+        attrs["unread_arrays"] = unread
+    extra = {k: v for k, v in arrays.items() if k not in REQUIRED}
+    packing = Packing(*(arrays[k] for k in REQUIRED), extra=extra, attrs=attrs, source=str(path))
+    return packing.validate()
+
+
+def _read_arrays(path: Path, names):
+    with open(path, "rb") as f:
+        magic = f.read(8)
+    if magic == b"\x89HDF\r\n\x1a\n":
+        return _read_hdf5(path, names)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {name: npz[name] for name in npz.files if name in names}
+            attrs_json = npz["attrs_json"] if "attrs_json" in npz.files else None
+    except (ValueError, zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise InputError(path, "file", f"a readable NPZ archive ({exc})") from None
+    arrays.pop("attrs_json", None)
+    attrs = {}
+    if attrs_json is not None:
+        attrs = _json_attr(path, "attrs_json", attrs_json)
+        if not isinstance(attrs, dict):
+            raise InputError(path, "attrs_json", f"a JSON object of metadata, got a "
+                             f"{type(attrs).__name__}")
+    return arrays, attrs
+
+
+def _read_hdf5(path: Path, names):
     import h5py
 
     arrays, attrs = {}, {}
     try:
         with h5py.File(path, "r") as h5:
-            for name, item in h5.items():
-                if isinstance(item, h5py.Dataset):
-                    arrays[name] = item[()]
+            for name in names:
+                arrays[name] = h5[name][()]
             for name, value in h5.attrs.items():
-                if isinstance(value, bytes):
-                    value = value.decode(errors="replace")
                 if name.endswith(".json"):
-                    attrs[name[: -len(".json")]] = _json_attr(path, name, value)
+                    attrs[name[: -len(".json")]] = _json_attr(path, name, json_safe(value))
                 else:
-                    attrs[name] = value.item() if isinstance(value, np.generic) else value
+                    attrs[name] = json_safe(value)
     except InputError:
         raise
-    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
         raise InputError(path, "file", f"a readable HDF5 file (corrupt or truncated? "
-                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") \
-            from None
+                         f"{_first_line(exc)})") from None
     return arrays, attrs
+
+
+def json_safe(value):
+    """An attribute as JSON can hold it: numpy scalars and arrays as numbers and lists,
+    bytes decoded, an empty attribute (``h5py.Empty``) as None, a complex number as
+    [real, imag], anything else as its text. Metadata never stops a run."""
+    if isinstance(value, (bytes, bytearray, np.bytes_)):
+        return bytes(value).decode("utf-8", errors="replace")
+    if isinstance(value, np.ndarray):
+        return [json_safe(v) for v in value.tolist()] if value.ndim else json_safe(value[()])
+    if isinstance(value, np.generic):
+        return json_safe(value.item())
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, complex):
+        return [value.real, value.imag]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if type(value).__module__.startswith("h5py") and type(value).__name__ == "Empty":
+        return None
+    return str(value)
 
 
 def _json_attr(path, name, value):
     try:
         return json.loads(str(value))
-    except json.JSONDecodeError as exc:
-        raise InputError(path, name, f"a JSON string ({exc})") from None
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise InputError(path, name, f"a JSON string ({type(exc).__name__}: "
+                         f"{str(exc)[:200]})") from None
 
 
 def write_packing(path, packing: Packing) -> Path:
