@@ -48,7 +48,11 @@ PATCH_BUFFERS = 3                 # the patch kernel's dense buffers of (d N(p; 
 TEXT_BYTES_FACTOR = 6.0           # a text dump read as lines: bytes in memory per file byte
 TEXT_ROW_BYTES = 16.0             # the shortest plausible text row ("0 0 0.5\n" and more)
 CONTACTS_PER_PARTICLE = 3.0       # M <= 3 N for disks (Γ <= 6) where M is not yet known
-DEM_BYTES_PER_PARTICLE = 2500.0   # the numba DEM's state, Verlet list and saved states
+# the numba DEM compressing a gas (/tmp script: initial_gas, make_dem, 2,000 steps): max RSS
+# 161.9 MB at 20,000 disks, 202.8 MB at 200,000: 227 B per disk (state and Verlet list);
+# the pressure search keeps two more saved states: three times that
+DEM_BASE_BYTES = 160e6            # the interpreter, numpy and numba's compiled kernels
+DEM_BYTES_PER_PARTICLE = 700.0
 
 
 @dataclass
@@ -207,7 +211,7 @@ def check_scene(scene: dict, ranks: int = 1, source="scene") -> Estimate:
 
 def check_generation(n: int, source="generate") -> None:
     """Refuse a DEM generation of ``n`` particles that cannot fit (one process)."""
-    need = Estimate({"start-up": BASE_BYTES, "DEM": DEM_BYTES_PER_PARTICLE * float(n)})
+    need = Estimate({"start-up": DEM_BASE_BYTES, "DEM": DEM_BYTES_PER_PARTICLE * float(n)})
     refuse_if_too_big(need, 1, source, "n", f"generating {n:,} particles")
 
 

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from granfem.errors import InputError
+from granfem.output.results import check_records
 
 RESULT_FILES = ("results.json", "results.csv", "scene.resolved.toml")
 _FIELD_FILE = re.compile(r"_kt(?P<ratio>[^_]+)_(particles|contacts)\.(xdmf|h5)$")
@@ -83,6 +84,9 @@ def read_previous(out_dir: Path) -> dict | None:
                          f"it away (or run with --fresh to move it aside)") from None
     if not isinstance(data, dict) or not isinstance(data.get("records", []), list):
         raise InputError(path, "records", "a results.json written by granfem")
+    check_records(path, data.get("records", []))  # each record's key fields and types
+    if not isinstance(data.get("metadata", {}), dict):
+        raise InputError(path, "metadata", "a table (a results.json written by granfem)")
     return data
 
 

@@ -72,6 +72,42 @@ def to_json(data) -> str:
     return json.dumps(_plain(data), indent=1, default=_fallback)
 
 
+def check_records(path, records) -> list[dict]:
+    """The records of an earlier results.json, refused (an InputError naming the record and
+    its field) unless each is a table whose key fields have their types: a tampered or
+    foreign file must not stop a run with a traceback, nor resume from nonsense."""
+    from granfem.errors import InputError
+
+    if not isinstance(records, list):
+        raise InputError(path, "records", "a list of records (a results.json written by "
+                         "granfem)")
+    for i, rec in enumerate(records):
+        where = f"records[{i}]"
+        if not isinstance(rec, dict):
+            raise InputError(path, where, f"a table (a record), got {type(rec).__name__}")
+        ratio = rec.get("kt_over_kn")
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or \
+                not np.isfinite(ratio) or ratio < 0:
+            raise InputError(path, f"{where}.kt_over_kn", f"a finite ratio >= 0, got "
+                             f"{str(ratio)[:80]!r}")
+        if not isinstance(rec.get("method"), str):
+            raise InputError(path, f"{where}.method", f"a method name, got "
+                             f"{str(rec.get('method'))[:80]!r}")
+        order = rec.get("order")
+        if order is not None and (isinstance(order, bool) or not isinstance(order, int)):
+            raise InputError(path, f"{where}.order", f"an integer or null, got "
+                             f"{str(order)[:80]!r}")
+        for name in ("predictor", "stiffness"):
+            if rec.get(name) is not None and not isinstance(rec[name], str):
+                raise InputError(path, f"{where}.{name}", f"a name or null, got "
+                                 f"{str(rec[name])[:80]!r}")
+        flags = rec.get("flags")
+        if flags is not None and not (isinstance(flags, list)
+                                      and all(isinstance(f, str) for f in flags)):
+            raise InputError(path, f"{where}.flags", "a list of strings")
+    return records
+
+
 def record_key(record: dict) -> tuple:
     return tuple("" if record.get(k) is None else record.get(k) for k in KEY)
 

@@ -1,4 +1,10 @@
-"""Progress lines and atomic checkpoints of a generation (the DEM state and the search's)."""
+"""Progress lines and atomic checkpoints of a generation (the DEM state and the search's).
+
+A checkpoint belongs to its parameters: it stores their digest
+(:func:`granfem.packing.params.params_digest`, which includes the protocol's version), and
+:func:`load_checkpoint` refuses one of other parameters (an InputError naming the file)
+instead of starting afresh over it; a file that is not a checkpoint is refused the same
+way, never overwritten."""
 
 from __future__ import annotations
 
@@ -11,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from granfem.errors import InputError
 from granfem.packing.dem import DEM
+from granfem.packing.params import params_digest
 
 
 class Progress:
@@ -62,7 +70,8 @@ def save_checkpoint(path: Path, params: dict, stage: str, dem: DEM, extra: dict)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"dem_{k}": v for k, v in snapshot(dem).items()}
-    meta = {"params": params, "stage": stage, "steps": dem.steps, "info": {}}
+    meta = {"params": params, "params_digest": params_digest(params), "stage": stage,
+            "steps": dem.steps, "info": {}}
     for name, item in extra.items():
         if isinstance(item, dict) and "snap" in item:
             for k, v in item["snap"].items():
@@ -82,13 +91,50 @@ def save_checkpoint(path: Path, params: dict, stage: str, dem: DEM, extra: dict)
         raise
 
 
-def load_checkpoint(path: Path):
-    """(meta, snapshots by name) of a checkpoint written by :func:`save_checkpoint`."""
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    meta = json.loads(str(arrays.pop("meta_json")))
-    snaps = {}
-    for key, v in arrays.items():
-        name, field = key.split("_", 1)
-        snaps.setdefault(name, {})[field] = v
+def load_checkpoint(path: Path, params: dict | None = None):
+    """(meta, snapshots by name) of a checkpoint written by :func:`save_checkpoint`;
+    ``(None, None)`` when there is no file. With ``params``, a checkpoint written for other
+    parameters is an InputError (it is another run's progress: never reused, never
+    overwritten), as is a file that is not a checkpoint."""
+    path = Path(path)
+    if not path.exists():
+        return None, None
+    if not path.is_file():
+        raise InputError(path, "checkpoint", "a checkpoint file (a regular file), got a "
+                         "folder or a device")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("meta_json")))
+        snaps = {}
+        for key, v in arrays.items():
+            name, field = key.split("_", 1)
+            snaps.setdefault(name, {})[field] = v
+        if not isinstance(meta, dict) or "dem" not in snaps or not all(
+                k in meta for k in ("params", "stage", "steps", "info")):
+            raise ValueError("not the fields of a generator checkpoint")
+    except (OSError, ValueError, KeyError, EOFError, RecursionError) as exc:
+        raise InputError(path, "checkpoint", f"a checkpoint written by granfem's generator "
+                         f"(unreadable: {type(exc).__name__}: {str(exc)[:160]}); remove it "
+                         f"or choose another --checkpoint") from None
+    if params is not None:
+        want = params_digest(params)
+        have = meta.get("params_digest")
+        if have is None:  # written before checkpoints carried the digest
+            try:
+                have = params_digest(meta["params"])
+            except ValueError:
+                have = "?"
+        if have != want:
+            raise InputError(path, "checkpoint", f"a checkpoint of these parameters (digest "
+                             f"{want}), but it belongs to other parameters (digest {have}: "
+                             f"{_describe(meta['params'])}); it is kept: remove it or choose "
+                             f"another --checkpoint")
     return meta, snaps
+
+
+def _describe(params) -> str:
+    if not isinstance(params, dict):
+        return "unreadable"
+    return ", ".join(f"{k} = {params[k]}" for k in ("protocol", "n", "seed", "pressure")
+                     if k in params)

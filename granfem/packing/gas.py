@@ -8,6 +8,8 @@ import math
 import numpy as np
 from numba import njit
 
+from granfem.packing.params import GenerationError
+
 
 def radii(n, psd="lognormal", mean_diameter=1.0, cv=0.25, seed=0, d_max=0.0):
     """N radii: ``psd`` 'lognormal' or 'uniform' diameters with mean ``mean_diameter`` and
@@ -91,8 +93,9 @@ def initial_gas(p: dict):
     L = math.sqrt(np.pi * np.sum(r ** 2) / p["eta0"])
     x_sorted, placed = _rsa(np.ascontiguousarray(r[order]), L, p["seed"])
     if placed < len(r):
-        raise RuntimeError(f"random sequential addition placed only {placed} of {len(r)} disks "
-                           f"at eta0 = {p['eta0']}; use a smaller eta0")
+        raise GenerationError("generate", "eta0", f"a gas fraction that random sequential "
+                              f"addition can place: only {placed} of {len(r)} disks at eta0 = "
+                              f"{p['eta0']}; use a smaller eta0")
     # number the disks along rows of cells (2 mean diameters high, boustrophedon) so that
     # neighbours are close in memory: the force loop then runs from cache
     h = 2.0 * p["mean_diameter"]

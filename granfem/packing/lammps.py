@@ -40,6 +40,7 @@ import numpy as np
 
 from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import neighbour_pairs
+from granfem.packing.params import GenerationError
 
 _DEBUG = __import__("os").environ.get("GRANFEM_LAMMPS_SCREEN") == "1"
 CHECK_STEPS = 200  # the smallest interval of the residual checks (a gather of all atoms)
@@ -365,9 +366,9 @@ def generate_lammps(p: dict, progress, comm=None):
         compress(dem, p, quiet)
         search = PressureSearch(dem, p, quiet)
         if not search.run():
-            raise RuntimeError(f"LAMMPS: no static state within {p['p_tol']:.0%} of P = "
-                               f"{p['pressure']} after {len(search.history)} relaxations: "
-                               f"{search.history[-3:]}")
+            raise GenerationError("generate", "max_iterations", f"a static state (LAMMPS) "
+                                  f"within {p['p_tol']:.0%} of P = {p['pressure']}: none after "
+                                  f"{len(search.history)} relaxations")
         packing = to_packing(_Frozen(dem), p, elapsed=time.time() - t0, history=search.history,
                              generator="granfem.packing.lammps",
                              extra_attrs={"lammps_version": int(dem.lmp.version()),

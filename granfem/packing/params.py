@@ -24,8 +24,12 @@ Protocol keys (units: mean diameter 1, kn 1, density 1):
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import numbers
+
+from granfem.errors import InputError
 
 # Bump when a change to the generator (DEM, protocol, search, stopping rule) changes what a
 # set of parameters makes: the cache key includes it, so an old cached packing is not reused.
@@ -100,6 +104,20 @@ class GenerationParamError(ValueError):
         super().__init__(f"{key}: {expected}, got {got!r}")
 
 
+class GenerationError(InputError, RuntimeError):
+    """A generation that cannot end as its parameters ask (no static state found, a gas that
+    cannot be placed): ``GenerationError(source, key, expected)``, a one-line error naming
+    the parameter to change (a RuntimeError too, for callers that catch those)."""
+
+
+def params_digest(params: dict) -> str:
+    """A short hash of the fully resolved parameters and of :data:`PROTOCOL_VERSION`: what
+    a generated packing, its cache file and its checkpoint belong to."""
+    text = json.dumps({"protocol_version": PROTOCOL_VERSION, "params": resolve_params(params)},
+                      sort_keys=True, default=float)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def _number(key, value, integer=False, bounds=None):
     kind = "an integer" if integer else "a number"
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -144,6 +162,8 @@ def _stage(i, stage, protocol):
 def resolve_params(params: dict | None = None) -> dict:
     """Defaults, then the preset named by ``params['preset']`` (if any), then ``params``;
     every value checked (:class:`GenerationParamError` naming the key)."""
+    if params is not None and not isinstance(params, dict):
+        raise GenerationParamError("params", "a table (JSON object) of parameters", params)
     params = dict(params or {})
     out = {k: (list(v) if isinstance(v, list) else v) for k, v in DEFAULTS.items()}
     preset = params.get("preset")

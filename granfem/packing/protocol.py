@@ -39,7 +39,7 @@ from granfem.packing.dem import DEM
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.gas import initial_gas
 from granfem.packing.io import Packing
-from granfem.packing.params import PROTOCOL_VERSION, resolve_params
+from granfem.packing.params import PROTOCOL_VERSION, GenerationError, resolve_params
 from granfem.packing.search import PressureSearch, relax
 from granfem.packing.statistics import packing_statistics
 
@@ -77,8 +77,8 @@ def _compress_stage(dem: DEM, p, progress, label, edot, alpha, eta_end=None, p_e
         if eta_end is not None and eta >= eta_end * (1 - 1e-12):
             return
         if eta > 0.95:
-            raise RuntimeError(f"compression{label} reached eta 0.95 without its end "
-                               f"(pressure {p_end}, eta {eta_end})")
+            raise GenerationError("generate", "pressure", f"an end the compression{label} "
+                                  f"reaches below eta 0.95 (pressure {p_end}, eta {eta_end})")
 
 
 def compress(dem: DEM, p, progress):
@@ -120,8 +120,8 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm
     t0 = time.time()
     dem, search, stage = None, None, "start"
     if checkpoint is not None and Path(checkpoint).exists():
-        meta, snaps = load_checkpoint(Path(checkpoint))
-        if meta["params"] == p:
+        meta, snaps = load_checkpoint(Path(checkpoint), p)  # another set's: an error
+        if meta is not None:
             dem = make_dem(p, *initial_gas(p))
             restore(dem, snaps["dem"])
             dem.steps, stage, info = meta["steps"], meta["stage"], meta["info"]
@@ -144,8 +144,11 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm
         compress(dem, p, prog)
         save(search)
     if not search.run(checkpoint=save):
-        raise RuntimeError(f"no static state within {p['p_tol']:.0%} of P = {p['pressure']} "
-                           f"after {len(search.history)} relaxations: {search.history[-3:]}")
+        raise GenerationError("generate", "max_iterations", f"a static state within "
+                              f"{p['p_tol']:.0%} of P = {p['pressure']}: none after "
+                              f"{len(search.history)} relaxations (last: "
+                              f"{search.history[-1] if search.history else None}); raise "
+                              f"max_iterations or max_relax_steps, or loosen p_tol or tol")
     elapsed = time.time() - t0
     packing = to_packing(dem, p, elapsed=elapsed, history=search.history)
     prog(f"done in {elapsed:.1f}s, {dem.steps} steps: N {p['n']} Gamma "

@@ -214,8 +214,14 @@ class GlobalSolver:
         b.setValues(self._pinned_mine, np.zeros(len(self._pinned_mine)))
         b.assemble()
         x = b.duplicate()
-        with blas_threads(self.blas_threads):
-            self.ksp.solve(b, x)
+        try:  # a PC that cannot apply (pc_type = "shell" without code) fails here
+            with blas_threads(self.blas_threads):
+                self.ksp.solve(b, x)
+        except PETSc.Error as exc:
+            b.destroy()
+            x.destroy()
+            raise collective(SolverError(f"global solve with {self.options}: "
+                                         f"{petsc_message(exc)}")) from None
         b.destroy()
         reason = self.ksp.getConvergedReason()
         if reason <= 0:
