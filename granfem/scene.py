@@ -38,7 +38,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "generate": Key("table", None, "[packing.generate] table: make the packing with "
                         "granfem's DEM (keys of granfem.packing.generate, e.g. preset = "
                         "'G353', n = 2000, seed = 1); cached in cache_dir by its parameters"),
-        "cache_dir": Key("path", "packings", "where generated packings are cached"),
+        "cache_dir": Key("path", "packings", "where generated packings are cached (relative "
+                         "to the scene; outside the output folder, so that scenes share them; "
+                         "the log names the file)"),
         "contact_tol": Key("float", 1e-6, "LAMMPS/text files: contacts are pairs with "
                            "|l| <= (r_p + r_q)(1 + contact_tol)"),
         "contacts_file": Key("path", None, "LAMMPS dump custom: a 'dump local' file of the "

@@ -175,6 +175,9 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
         for message in packing_warnings(packing):
             log.warn(message)
         introduce(log, network, scene)
+        if scene["packing"]["generate"] is not None:  # a file outside the output folder
+            log(f"  generated packing cached in {packing.source} (packing.cache_dir; kept for "
+                f"reuse by any scene with the same parameters)")
     ratios = scene["contact"]["kt_over_kn"]
     with phases("output"):
         records = agreed(comm, folder.prepare, out_dir, key, ratios, fresh, root=0)

@@ -83,8 +83,8 @@ def _text_lines(path: Path, what: str) -> list[str]:
     if b"\0" in data[:4096]:
         raise InputError(path, "file", f"a text {what} (this one is binary: write it with "
                          "'dump custom' / 'dump local' without the binary option)")
-    try:
-        return data.decode("utf-8").splitlines()
+    try:  # a UTF-8 byte-order mark (some editors write one) is not part of the text
+        return data.decode("utf-8-sig").splitlines()
     except UnicodeDecodeError as exc:
         raise InputError(path, "file", f"a text {what} (not UTF-8 at byte {exc.start})") from None
 
@@ -144,6 +144,12 @@ def _dump_frame(path: Path, frame: int, count_item: str, rows_item: str, what: s
     if len(rows) < n:
         raise InputError(path, f"line {start + k + 2 + len(rows)}",
                          f"{n} lines as announced, found {len(rows)}")
+    after = [i for i, s in enumerate(block[k + 1 + n:]) if s.strip()]
+    if after:  # more rows than announced: reading n of them would drop the others silently
+        more = len(after)
+        raise InputError(path, f"line {start + k + 2 + n + after[0]}",
+                         f"{n} rows as 'ITEM: {count_item}' announces, found {n + more} "
+                         f"({more} more)")
     return start + k + 2, block, lo, hi, cols, rows
 
 
@@ -188,6 +194,7 @@ def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1, contacts=None, contact_col
     data = _table(path, first, cols, rows,
                   [idx["id"][1], idx["x"][1], idx["y"][1], idx["radius"][1]])
     ids = data[:, 0]
+    _check_ids(path, "id", ids)
     if len(np.unique(ids)) != len(ids):
         raise InputError(path, "id", "unique atom ids")
     data = data[np.argsort(ids)]
@@ -212,6 +219,16 @@ def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1, contacts=None, contact_col
         return _packing_from_xyr(path, x, r, box, tol, attrs)
     return read_lammps_local(contacts, x, r, box, data[:, 0].astype(np.int64), attrs,
                              timestep=timestep, tol=tol, columns=contact_columns)
+
+
+def _check_ids(path, field, ids):
+    """Atom ids are integers (a float id such as 3.5 would be truncated into another atom's)."""
+    ids = np.asarray(ids, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(ids.ravel()) | (ids.ravel() != np.round(ids.ravel()))
+                         | (np.abs(ids.ravel()) >= 2.0**53))
+    if bad.size:
+        raise InputError(path, field, f"integer atom ids, got {ids.ravel()[bad[0]]!r} "
+                         f"({bad.size} such values)")
 
 
 def _local_columns(path, header_line, cols, columns):
@@ -274,6 +291,7 @@ def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAU
         nx = len(use["fx"])
         data = np.column_stack([data[:, :2], data[:, 2:2 + nx].sum(axis=1),
                                 data[:, 2 + nx:].sum(axis=1)])
+    _check_ids(path, "id1, id2", data[:, :2])
     pair_ids = data[:, :2].astype(np.int64)
     pos = np.searchsorted(ids, pair_ids)
     pos[pos >= len(ids)] = 0
@@ -350,7 +368,12 @@ def read_xyr(path, box=None, tol=DEFAULT_TOL) -> Packing:
     cols = None
     rows = []
     file_box = None
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    try:
+        text = path.read_bytes().decode("utf-8-sig")  # a byte-order mark is not text
+    except UnicodeDecodeError as exc:
+        raise InputError(path, "file", f"a UTF-8 text file of 'x y r' lines (not UTF-8 at "
+                         f"byte {exc.start})") from None
+    for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
         if not s:
             continue

@@ -41,7 +41,7 @@ def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
     from granfem.study import run
 
     saved = out / "timings.json"  # the time each scene took when it was computed
-    earlier = json.loads(saved.read_text()) if saved.exists() else {}
+    earlier = read_timings(saved)
     timings = []
     for item in found:
         scene = item.load()
@@ -67,6 +67,59 @@ def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
     if comm.Get_rank() == 0:
         saved.write_text(json.dumps(earlier, indent=1))
     return timings
+
+
+def read_timings(path: Path) -> dict:
+    """The saved timings (scene -> entry); a file that is not granfem's is an InputError
+    naming it (never overwritten)."""
+    from granfem.errors import InputError
+
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise InputError(path, "file", f"the scenes' timings as JSON ({type(exc).__name__}: "
+                         f"{str(exc)[:120]}); move it away") from None
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise InputError(path, "file", "a table of the scenes' timings (scene -> {seconds, "
+                         "state, ...}); move it away")
+    return data
+
+
+# What each study's figures and tables read (granfem.paper.figures, .analysis, .tables):
+# a scene of the study must compute at least these, or the drawing has nothing to draw.
+STUDY_NEEDS = {
+    "moduli": {"methods": ["global", "mean_field", "mean_field_exact", "subassembly"],
+               "orders": [1, 2, 3, 4], "predictors": ["stress"], "stiffness": ["local"]},
+    "moduliprestress": {"methods": ["global", "mean_field", "mean_field_exact",
+                                    "subassembly"], "orders": [1, 2, 3, 4],
+                        "predictors": ["stress"], "stiffness": ["local"]},
+    "orders": {"methods": ["global", "mean_field", "mean_field_exact", "subassembly"],
+               "kt_over_kn": [0.5], "predictors": ["stress", "energy"],
+               "stiffness": ["local"]},
+    "stiffness": {"methods": ["global", "mean_field"]},
+    "prestress": {"methods": ["global", "mean_field"]},
+    "pinv": {"methods": ["global", "subassembly"], "orders": [1, 2, 3, 4],
+             "predictors": ["stress", "energy"]},
+}
+
+
+def check_study(path: Path, study: str, scene: dict) -> None:
+    """A paper scene computes what its study's figures read (:data:`STUDY_NEEDS`), from a
+    packing file (the figures read the packing too); an InputError naming the key."""
+    from granfem.errors import InputError
+
+    if scene["packing"]["file"] is None:
+        raise InputError(path, "packing.file", "a packing file (the paper's figures read the "
+                         "packing itself; a [packing.generate] scene is not a paper scene)")
+    for key, needed in STUDY_NEEDS.get(study, {}).items():
+        section = "contact" if key == "kt_over_kn" else "analysis"
+        have = scene[section][key]
+        missing = [v for v in needed if v not in have]
+        if missing:
+            raise InputError(path, f"{section}.{key}", f"the values the '{study}' study's "
+                             f"figures read, {needed}; missing {missing} (got {have})")
 
 
 def finished(folder: Path, ratios) -> bool:
@@ -150,6 +203,35 @@ def _plain(value):
     raise TypeError(type(value))
 
 
+def find_scenes(folder: Path, quick: bool):
+    """The paper's scenes of ``folder`` (granfem.paper.scenes.discover), each checked against
+    its study's needs; a scene or packing that cannot be read is an InputError naming it."""
+    from granfem.errors import InputError
+    from granfem.paper.scenes import STUDIES, discover
+
+    if not folder.is_dir():
+        raise InputError(folder, "--scenes", "a folder of scenes")
+    for path in sorted(folder.glob("*.toml")):  # each scene and its packing, before discover
+        study = path.stem.split("_")[0]
+        if study not in STUDIES:
+            continue
+        from granfem import scene as scenes
+        from granfem.packing.readers import read_any
+
+        scene = scenes.load(path)
+        check_study(path, study, scene)
+        packing = Path(scene["packing"]["file"])
+        if not packing.is_file():
+            raise InputError(path, "packing.file", f"an existing packing file, got {packing}")
+        if packing.suffix.lower() in (".h5", ".hdf5", ".npz"):
+            from granfem.packing.io import read_header
+
+            read_header(packing)
+        else:
+            read_any(str(packing))
+    return discover(folder, quick=quick)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args, petsc_args = parser().parse_known_args(argv)
@@ -161,8 +243,8 @@ def main(argv: list[str] | None = None) -> int:
     petsc4py.init([sys.argv[0]] + petsc_args)
     from mpi4py import MPI
 
-    from granfem.errors import GranfemError
-    from granfem.paper.scenes import FOLDER, discover
+    from granfem.errors import GranfemError, InputError
+    from granfem.paper.scenes import FOLDER
 
     comm = MPI.COMM_WORLD
     rank = comm.Get_rank()
@@ -173,11 +255,17 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out or ROOT / "results" / ("paper_quick" if args.quick else "paper"))
     try:
-        found = discover(Path(args.scenes) if args.scenes else FOLDER, quick=args.quick)
+        if out.exists() and not out.is_dir():
+            raise InputError(out, "--out", "an output folder, got an existing file")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(out, "--out", f"a folder that can be made ({exc.strerror or exc})"
+                             ) from None
+        found = find_scenes(Path(args.scenes) if args.scenes else FOLDER, args.quick)
         if not found:
             log("granfem paper: no scenes found")
             return 1
-        out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         timings = [] if args.draw_only else run_scenes(found, out, comm, args.fresh, log)
         log(f"scenes done in {time.perf_counter() - t0:.1f} s; drawing")
