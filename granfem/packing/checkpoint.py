@@ -13,6 +13,7 @@ import os
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -113,7 +114,7 @@ def load_checkpoint(path: Path, params: dict | None = None):
         if not isinstance(meta, dict) or "dem" not in snaps or not all(
                 k in meta for k in ("params", "stage", "steps", "info")):
             raise ValueError("not the fields of a generator checkpoint")
-    except (OSError, ValueError, KeyError, EOFError, RecursionError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, RecursionError, zipfile.BadZipFile) as exc:
         raise InputError(path, "checkpoint", f"a checkpoint written by granfem's generator "
                          f"(unreadable: {type(exc).__name__}: {str(exc)[:160]}); remove it "
                          f"or choose another --checkpoint") from None
