@@ -128,7 +128,7 @@ def refuse_if_too_big(need: Estimate, ranks: int, source, key: str, what: str):
     have, where = machine_memory()
     per_rank = have / max(ranks, 1)
     if need.total > per_rank:
-        raise InputError(source, key, f"a scene that fits in memory: {what} needs "
+        raise InputError(source, key, f"a size that fits in memory: {what} needs "
                          f"{need.text()}, the machine has {_gb(per_rank)} per rank "
                          f"({_gb(have)} of {where} over {ranks} rank(s) here); use a smaller "
                          f"packing, tile, order or method, or more machines")
@@ -199,6 +199,8 @@ def check_scene(scene: dict, ranks: int = 1, source="scene") -> Estimate:
         raise InputError(source, "analysis.orders", f"orders below the number of particles "
                          f"({n:,}: no two particles are that many contact hops apart), got "
                          f"{max(orders)}")
+    if scene["packing"]["generate"] is not None:  # the DEM runs first (rank 0, or LAMMPS)
+        check_generation(n // (kx * ky), source="packing.generate")
     need = estimate(n, m, an["methods"], orders, an["compare_exact"], ranks,
                     None if read_bytes is None else read_bytes * kx * ky)
     tiled = f" tiled {kx} x {ky}" if (kx, ky) != (1, 1) else ""
@@ -212,7 +214,7 @@ def check_scene(scene: dict, ranks: int = 1, source="scene") -> Estimate:
 def check_generation(n: int, source="generate") -> None:
     """Refuse a DEM generation of ``n`` particles that cannot fit (one process)."""
     need = Estimate({"start-up": DEM_BASE_BYTES, "DEM": DEM_BYTES_PER_PARTICLE * float(n)})
-    refuse_if_too_big(need, 1, source, "n", f"generating {n:,} particles")
+    refuse_if_too_big(need, 1, source, "n", f"generating {n:,} particles")  # one process
 
 
 # -- the orders worth computing ----------------------------------------------------------
