@@ -262,7 +262,8 @@ class Header:
         shape = {name: self.arrays[name][0] for name in REQUIRED + OPTIONAL
                  if name in self.arrays}
         n = shape["x"][0] if len(shape["x"]) == 2 else None
-        m = shape["contacts"][0] if len(shape["contacts"]) == 2 else None
+        m = shape["contacts"][0] if len(shape["contacts"]) == 2 else (
+            0 if shape["contacts"] == (0,) else None)  # an empty (0,) array: no contacts
         expected = {"box": ((2,), "(2,)"), "x": ((n, 2), "(N, 2)"),
                     "r": ((n,), f"(N,) with N = len(x) = {n}"),
                     "contacts": ((m, 2), "(M, 2)"),
@@ -275,7 +276,7 @@ class Header:
             want, text = expected[name]
             if len(shape[name]) != len(want) or any(w is not None and w != g
                                                      for w, g in zip(want, shape[name])):
-                if name == "shift" and shape[name] == (0,) and m == 0:
+                if name in ("contacts", "shift") and shape[name] == (0,) and m == 0:
                     continue  # an empty (0,) array: no contacts
                 raise InputError(src, name, f"shape {text}, got {tuple(shape[name])}")
         return self
@@ -334,7 +335,9 @@ def _npz_shapes(path: Path) -> dict:
                     continue
                 with zf.open(info) as f:
                     version = np.lib.format.read_magic(f)
-                    shape, _, dtype = np.lib.format._read_array_header(f, version)
+                    read = (np.lib.format.read_array_header_1_0 if version == (1, 0) else
+                            np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read(f)
                 out[info.filename[:-len(".npy")]] = (tuple(int(s) for s in shape), dtype)
     except (ValueError, zipfile.BadZipFile, OSError, EOFError) as exc:
         raise InputError(path, "file", f"a readable NPZ archive ({_first_line(exc)})") from None

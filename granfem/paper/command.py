@@ -127,10 +127,13 @@ def finished(folder: Path, ratios) -> bool:
     path = Path(folder) / "results.json"
     if not path.exists():
         return False
+    from granfem.errors import InputError
+    from granfem.output.results import check_records
+
     try:
-        records = json.loads(path.read_text())["records"]
-    except (ValueError, KeyError):
-        return False
+        records = check_records(path, json.loads(path.read_text())["records"])
+    except (ValueError, KeyError, TypeError, RecursionError, InputError):
+        return False  # unreadable or tampered: the runner refuses it and says so
     have = {f"{r['kt_over_kn']:g}" for r in records}
     return all(f"{k:g}" in have for k in ratios)
 
@@ -145,7 +148,7 @@ def changed(scene: dict, folder: Path, comm) -> bool:
         return False
     try:
         old = json.loads(path.read_text())["metadata"]["scene_fingerprint"]
-    except (ValueError, KeyError):
+    except (ValueError, KeyError, TypeError, RecursionError):
         return False  # unreadable: the runner refuses it and says so
     return old != fingerprint(scene, load_packing(scene, comm))
 
