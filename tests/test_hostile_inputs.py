@@ -188,9 +188,9 @@ def case_generate_a_billion_disks(d):
 PAPER = ["-m", "granfem", "paper", "--quick"]
 
 
-def paper_scene(d, name="moduli_L36.toml", file="packing.h5", body=None):
+def paper_scene(d, name="moduli_L100.toml", file="packing.h5", body=None):
     (d / "scenes").mkdir(exist_ok=True)
-    write_packing(d / "packing.h5", lattice())
+    write_packing(d / "packing.h5", perturbed_lattice(10, 10, seed=2))  # orders 1-4 reach
     text = body or scene_text(file=f"../{file}", methods='["global", "mean_field", '
                               '"mean_field_exact", "subassembly"]',
                               analysis="orders = [1, 2, 3, 4]")
@@ -206,12 +206,12 @@ def case_paper_out_is_a_file(d):
 
 def case_paper_generate_scene(d):
     paper_scene(d, body=GENERATE_SCENE)
-    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L36.toml", "'packing.file'"]
+    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L100.toml", "'packing.file'"]
 
 
 def case_paper_missing_packing(d):
     paper_scene(d, file="absent.h5")
-    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L36.toml", "'packing.file'",
+    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L100.toml", "'packing.file'",
                                                           "absent.h5"]
 
 
@@ -219,13 +219,13 @@ def case_paper_other_orders(d):
     paper_scene(d, body=scene_text(file="../packing.h5", methods='["global", "mean_field", '
                                    '"mean_field_exact", "subassembly"]',
                                    analysis="orders = [5, 6]"))
-    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L36.toml",
+    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L100.toml",
                                                           "'analysis.orders'"]
 
 
 def case_paper_other_methods(d):
     paper_scene(d, body=scene_text(file="../packing.h5"))
-    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L36.toml",
+    return PAPER + ["--scenes", "scenes", "--out", "o"], ["moduli_L100.toml",
                                                           "'analysis.methods'"]
 
 
@@ -234,6 +234,16 @@ def case_paper_garbage_timings(d):
     (d / "o").mkdir()
     (d / "o" / "timings.json").write_text("garbage{")
     return PAPER + ["--scenes", "scenes", "--out", "o"], ["timings.json", "'file'"]
+
+
+def case_paper_tampered_results(d):
+    paper_scene(d)
+    run_dir = d / "o" / "runs" / "moduli_L100"
+    run_dir.mkdir(parents=True)
+    (run_dir / "results.json").write_text(json.dumps({"metadata": {"scene_fingerprint": "x"},
+                                                      "records": [{"kt_over_kn": [1]}]}))
+    return PAPER + ["--scenes", "scenes", "--out", "o"], ["results.json",
+                                                          "'records[0].kt_over_kn'"]
 
 
 def case_paper_scenes_not_a_folder(d):
