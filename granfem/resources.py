@@ -46,7 +46,6 @@ PATCH_NODES_PER_ORDER2 = 3.2      # max N(p; m) over a packing <= 1 + 3.2 m^2 (m
                                   # 2,000-disk G353, G408, G429 at m = 2-12: up to 3.08 m^2)
 PATCH_BUFFERS = 3                 # the patch kernel's dense buffers of (d N(p; m))^2 doubles
 TEXT_BYTES_FACTOR = 6.0           # a text dump read as lines: bytes in memory per file byte
-TEXT_ROW_BYTES = 16.0             # the shortest plausible text row ("0 0 0.5\n" and more)
 CONTACTS_PER_PARTICLE = 3.0       # M <= 3 N for disks (Γ <= 6) where M is not yet known
 # the numba DEM compressing a gas (/tmp script: initial_gas, make_dem, 2,000 steps): max RSS
 # 161.9 MB at 20,000 disks, 202.8 MB at 200,000: 227 B per disk (state and Verlet list);
@@ -163,12 +162,21 @@ def packing_size(scene: dict) -> tuple[int, int, str, float | None]:
         return 0, 0, str(path), None
     size = path.stat().st_size
     n = announced_atoms(path)
-    if n is None:
-        n = int(size / TEXT_ROW_BYTES)
+    if n is None:  # 'x y r' text: a line per disk (counted in pieces, nothing kept)
+        n = count_lines(path)
     read = TEXT_BYTES_FACTOR * size
     if pk["contacts_file"] and Path(pk["contacts_file"]).is_file():
         read += TEXT_BYTES_FACTOR * Path(pk["contacts_file"]).stat().st_size
     return n, int(CONTACTS_PER_PARTICLE * n), str(path), read
+
+
+def count_lines(path: Path, piece: int = 1 << 24) -> int:
+    """The number of lines of a text file, read in pieces of ``piece`` bytes."""
+    lines = 0
+    with open(path, "rb") as f:
+        while block := f.read(piece):
+            lines += block.count(b"\n")
+    return lines
 
 
 def announced_atoms(path: Path, head_bytes: int = 4096) -> int | None:

@@ -8,6 +8,13 @@ global solve (K and G), and the sub-assembly method at orders 2, 4 and 8 (stress
 Prints one JSON line per run: {"case", "tile", "particles", "contacts", "max_rss_kb"}.
 
     .venv/bin/python scripts/measure_memory.py > scripts/results/memory_calibration.jsonl
+
+``dem N1 N2``: the numba DEM compressing a gas of N disks for 2,000 steps (initial_gas,
+make_dem, the protocol's compression); ``text N1 N2``: reading a LAMMPS dump of N disks
+(the 2,000-disk G408 tiled, written as 'id x y radius' rows) with contact detection.
+
+    .venv/bin/python scripts/measure_memory.py dem 20000 200000 > scripts/results/memory_dem.jsonl
+    .venv/bin/python scripts/measure_memory.py text 8000 200000 > scripts/results/memory_text.jsonl
 """
 
 from __future__ import annotations
@@ -41,8 +48,69 @@ def scene_text(case: dict, tile: int, out: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+DEM = """
+import sys
+from granfem.packing.params import resolve_params
+from granfem.packing.protocol import make_dem
+from granfem.packing.gas import initial_gas
+p = resolve_params({"n": int(sys.argv[1])})
+dem = make_dem(p, *initial_gas(p))
+dem.set_masses(uniform=False)
+dem.run(2000, damping="local", alpha=p["alpha"], servo="rate", edot=[-1e-3, -1e-3])
+"""
+TEXT = """
+import sys
+from granfem.packing.readers import read_lammps_dump
+read_lammps_dump(sys.argv[1])
+"""
+
+
+def max_rss(args) -> tuple[int | None, int]:
+    run = subprocess.run(["/usr/bin/time", "-v", sys.executable, *args], capture_output=True,
+                         text=True)
+    found = re.search(r"Maximum resident set size \(kbytes\): (\d+)", run.stderr)
+    return (int(found[1]) if found else None), run.returncode
+
+
+def write_dump(path: Path, n: int) -> int:
+    """A dump of the G408 packing tiled up to at least ``n`` disks; returns its disk count."""
+    import math
+
+    from granfem.packing.io import read_packing
+    from granfem.packing.tiling import tile
+
+    base = read_packing(PACKING)
+    k = max(1, math.ceil(math.sqrt(n / base.n_particles)))
+    packing = tile(base, k, k) if k > 1 else base
+    lines = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ATOMS", str(packing.n_particles),
+             "ITEM: BOX BOUNDS pp pp pp", f"0 {packing.box[0]!r}", f"0 {packing.box[1]!r}",
+             "-0.5 0.5", "ITEM: ATOMS id x y radius"]
+    x = packing.x % packing.box
+    lines += [f"{i + 1} {x[i, 0]!r} {x[i, 1]!r} {packing.r[i]!r}"
+              for i in range(packing.n_particles)]
+    path.write_text("\n".join(lines) + "\n")
+    return packing.n_particles
+
+
 def main() -> int:
     import h5py
+
+    if sys.argv[1:2] == ["dem"]:
+        for n in [int(v) for v in sys.argv[2:]]:
+            kb, status = max_rss(["-c", DEM, str(n)])
+            print(json.dumps({"case": "dem", "particles": n, "status": status,
+                              "max_rss_kb": kb}), flush=True)
+        return 0
+    if sys.argv[1:2] == ["text"]:
+        for n in [int(v) for v in sys.argv[2:]]:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "packing.dump"
+                count = write_dump(path, n)
+                kb, status = max_rss(["-c", TEXT, str(path)])
+                print(json.dumps({"case": "text", "particles": count, "status": status,
+                                  "file_bytes": path.stat().st_size, "max_rss_kb": kb}),
+                      flush=True)
+        return 0
 
     with h5py.File(PACKING, "r") as f:
         n, m = int(f["r"].shape[0]), int(f["contacts"].shape[0])

@@ -286,18 +286,30 @@ def test_generate_checks_its_output_before_the_work(tmp_path):
     assert run.returncode == 1 and "[generate" not in run.stderr, run.stderr
 
 
-@SERIAL
-def test_generate_scene_without_static_state_on_two_ranks(tmp_path):
-    (tmp_path / "s.toml").write_text(GENERATE_SCENE)
+def two_ranks(directory, text):
+    (directory / "s.toml").write_text(text)
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("OMPI_", "PMIX_", "ORTE_", "OPAL_"))}
-    run = subprocess.run(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", "s.toml"],
-                         cwd=tmp_path, env={**env, **MPI_ENV}, capture_output=True, text=True,
-                         timeout=300)
+    return subprocess.run(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", "s.toml"],
+                          cwd=directory, env={**env, **MPI_ENV}, capture_output=True,
+                          text=True, timeout=300)
+
+
+@SERIAL
+@pytest.mark.parametrize("case", ["no_static_state", "huge_tile"])
+def test_two_ranks_agree_on_the_error(tmp_path, case):
+    """Under mpiexec -n 2 (a timeout fails a hang): a generation without a static state, and
+    a tile that cannot fit, end in one line met by every rank (no MPI_Abort)."""
+    if case == "huge_tile":
+        write_packing(tmp_path / "packing.h5", lattice())
+        text, word = scene_text(packing="tile = [1000, 1000]"), "packing.tile"
+    else:
+        text, word = GENERATE_SCENE, "max_iterations"
+    run = two_ranks(tmp_path, text)
     assert "Traceback" not in run.stderr + run.stdout, run.stderr
     assert run.returncode == 1, run.stderr
     lines = [s for s in error_lines(run.stderr) if "granfem" in s]
-    assert len(lines) == 1 and "max_iterations" in lines[0], run.stderr
+    assert len(lines) == 1 and word in lines[0], run.stderr
     assert "MPI_ABORT" not in run.stderr  # met by every rank, not an abort
 
 
