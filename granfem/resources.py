@@ -45,10 +45,13 @@ PATCH_NODE_BYTES = 16.0           # each inner node of each owned patch's hop se
 PATCH_NODES_PER_ORDER2 = 3.2      # max N(p; m) over a packing <= 1 + 3.2 m^2 (measured on the
                                   # 2,000-disk G353, G408, G429 at m = 2-12: up to 3.08 m^2)
 PATCH_BUFFERS = 3                 # the patch kernel's dense buffers of (d N(p; m))^2 doubles
-TEXT_BYTES_FACTOR = 6.0           # a text dump read as lines: bytes in memory per file byte
+# a LAMMPS dump read with contact detection (scripts/measure_memory.py text: memory_text.jsonl):
+# max RSS 161.2 MB at 8,000 disks (0.48 MB file), 271.1 MB at 200,000 (12.5 MB): 9.1 bytes
+# per file byte, the lines, the parsed table, the packing and the detected contacts
+TEXT_BYTES_FACTOR = 9.0
 CONTACTS_PER_PARTICLE = 3.0       # M <= 3 N for disks (Γ <= 6) where M is not yet known
-# the numba DEM compressing a gas (/tmp script: initial_gas, make_dem, 2,000 steps): max RSS
-# 161.9 MB at 20,000 disks, 202.8 MB at 200,000: 227 B per disk (state and Verlet list);
+# the numba DEM compressing a gas (scripts/measure_memory.py dem: memory_dem.jsonl): max RSS
+# 161.4 MB at 20,000 disks, 202.4 MB at 200,000: 228 B per disk (state and Verlet list);
 # the pressure search keeps two more saved states: three times that
 DEM_BASE_BYTES = 160e6            # the interpreter, numpy and numba's compiled kernels
 DEM_BYTES_PER_PARTICLE = 700.0
