@@ -35,7 +35,7 @@ outputs (in [output] dir): results.csv (one row per kt_over_kn, method, order, p
 stiffness; K, G, Y in units of kn; errors against the exact solve where it ran), results.json
 (the same with tensors, residuals, diagnostics, what was modelled and skipped, and the
 run's time from its process start by phase), scene.resolved.toml, and with output.xdmf the
-XDMF + HDF5 fields. Run again with the same scene to resume (finished ratios are reused);
+XDMF + HDF5 fields. Run again to resume (finished rows are reused, new ones computed);
 --fresh recomputes and moves another scene's results aside. Exit status 1 on any error,
 with one line naming the file and the key.
 """

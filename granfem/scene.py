@@ -1,7 +1,8 @@
 """Scenes: a TOML file that says what to model and what to compute.
 
-The schema below is the single source of truth: defaults, types, allowed values and the
-documentation printed by ``python -m granfem --help``. An unknown key or a value of the
+The schema below, with the keys each method registers (granfem.methods.registry), is the
+single source of truth: defaults, types, allowed values and the documentation printed by
+``python -m granfem --help`` (:func:`schema`). An unknown key or a value of the
 wrong type is an InputError naming the key. Relative paths are relative to the scene file.
 """
 
@@ -13,22 +14,13 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 from granfem.errors import InputError
-
-METHODS = ("global", "mean_field", "mean_field_exact", "subassembly")
-
-
-@dataclass(frozen=True)
-class Key:
-    kind: str  # "float", "int", "bool", "str", "path", "list[float]", ..., "options", "table"
-    default: object
-    doc: str
-    choices: tuple = ()
-    required: bool = False
-
+from granfem.keys import Key
+from granfem.methods import registry
+from granfem.model.element import LEVER_ARMS
+from granfem.model.loadings import QUANTITIES
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "packing": {
@@ -54,36 +46,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "kt_over_kn": Key("list[float]", [0.5], "stiffness ratios k_t/k_n to compute, each >= 0"),
         "lever_arm": Key("str", "radius", "lever arm of the tangential force: 'radius' (Eq. 14, "
                          "the paper) or 'contact_point' (R^p |l|/(R^p+R^q))",
-                         choices=("radius", "contact_point")),
+                         choices=LEVER_ARMS),
         "prestress": Key("bool", False, "add the geometric stiffness of the initial contact "
                          "forces (the file's fn, ft, else fn = kn x overlap) to the matrix, the "
                          "patches and the affine terms (docs/prestress.md); false: the paper's "
                          "model"),
     },
-    "analysis": {
+    "analysis": {  # and the keys of each method (granfem.methods.registry, see schema())
         "methods": Key("list[str]", ["global", "mean_field", "mean_field_exact"],
-                       "what to compute: global (exact), mean_field (Eq. 21), "
-                       "mean_field_exact (affine field over the actual contacts), "
-                       "subassembly (Section 3)", choices=METHODS),
-        "orders": Key("list[int]", [1, 2, 3, 4], "sub-assembly orders m (each >= 1)"),
-        "predictors": Key("list[str]", ["stress", "energy"], "sub-assembly predictors: "
-                          "stress (Eq. 2/19) and/or energy (Eqs. 5, 9)",
-                          choices=("stress", "energy")),
-        "stiffness": Key("list[str]", ["local"], "sub-assembly left-hand side: local (Eq. 16) "
-                         "and/or average (Eqs. 22-24)", choices=("local", "average")),
-        "singular": Key("str", "filter", "near-singular sub-assemblies: 'filter' (plain solve "
-                        "on the filtered network) or 'pinv' (Moore-Penrose, Section 5.4)",
-                        choices=("filter", "pinv")),
-        "pinv_rcond": Key("float", 1e-10, "pseudo-inverse cut-off relative to the largest "
-                          "singular value of each sub-assembly matrix"),
-        "pin_particle": Key("int", -1, "packing index of the particle whose translations are "
-                            "pinned in the global solve (-1: the first modelled particle)"),
-        "residual_tol": Key("float", 1e-8, "largest acceptable equilibrium residual (Section 4 "
-                            "measure) of the global solve; larger is reported with its cause"),
+                       "what to compute (the registered methods)"),
         "quantities": Key("list[str]", ["K", "G"], "what to compute: K (bulk modulus, one "
                           "loading), G (shear modulus, one loading), both, or tensor (the full "
                           "stiffness tensor and its anisotropy: three loadings)",
-                          choices=("K", "G", "tensor")),
+                          choices=QUANTITIES),
         "compare_exact": Key("bool", False, "also run the global solve when it is not among "
                              "the methods, to compare the predictions with the exact field "
                              "(error columns, sub-assembly deviation statistics); its rows "
@@ -104,6 +79,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
                     "solve and sub-assembly order"),
     },
 }
+
+
+def schema() -> dict[str, dict[str, Key]]:
+    """The whole schema: SCHEMA with ``analysis.methods`` choosing among the registered
+    methods and every method's own ``[analysis]`` keys."""
+    methods = registry.registered()
+    doc = "what to compute: " + "; ".join(f"{m.name}, {m.doc}" for m in methods)
+    analysis = {**SCHEMA["analysis"],
+                "methods": Key("list[str]", SCHEMA["analysis"]["methods"].default, doc,
+                               choices=registry.names()),
+                **registry.scene_keys()}
+    return {**SCHEMA, "analysis": analysis}
 
 
 def _check(src, name: str, key: Key, value):
@@ -144,17 +131,17 @@ def _check(src, name: str, key: Key, value):
 def resolve(raw: dict, source="<scene>", base_dir: Path | None = None) -> dict:
     """Validate a parsed scene and fill in every default; paths become absolute."""
     base_dir = Path(os.path.abspath(base_dir or "."))
-    scene = {}
+    scene, full = {}, schema()
     for section, value in raw.items():
-        if section not in SCHEMA:
-            raise InputError(source, section, f"a known section {sorted(SCHEMA)}")
+        if section not in full:
+            raise InputError(source, section, f"a known section {sorted(full)}")
         if not isinstance(value, dict):
             raise InputError(source, section, "a table")
         for name in value:
-            if name not in SCHEMA[section]:
+            if name not in full[section]:
                 raise InputError(source, f"{section}.{name}",
-                                 f"a known key of [{section}]: {sorted(SCHEMA[section])}")
-    for section, keys in SCHEMA.items():
+                                 f"a known key of [{section}]: {sorted(full[section])}")
+    for section, keys in full.items():
         given = raw.get(section, {})
         scene[section] = {}
         for name, key in keys.items():
@@ -207,30 +194,21 @@ def _check_values(src, scene):
                          f"{STIFFNESS_LIMIT:g}, got {max(ratios) * kn:g}")
     an = scene["analysis"]
     if not an["methods"]:
-        raise InputError(src, "analysis.methods", f"at least one of {list(METHODS)}")
+        raise InputError(src, "analysis.methods", f"at least one of {list(registry.names())}")
     if not an["quantities"]:
-        raise InputError(src, "analysis.quantities", "at least one of K, G, tensor")
-    lists = [("contact", "kt_over_kn"), ("analysis", "methods"), ("analysis", "orders"),
-             ("analysis", "predictors"), ("analysis", "stiffness"), ("analysis", "quantities")]
+        raise InputError(src, "analysis.quantities", f"at least one of {', '.join(QUANTITIES)}")
+    lists = [("contact", "kt_over_kn")] + [  # every list of [analysis]: methods, orders, ...
+        ("analysis", name) for name, key in schema()["analysis"].items()
+        if key.kind.startswith("list[")]
     for section, name in lists:
         values = scene[section][name]
         repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
         if repeated:
             raise InputError(src, f"{section}.{name}", f"each value once, got {repeated} "
                              f"more than once in {values}")
-    if "subassembly" in an["methods"]:
-        for name in ("orders", "predictors", "stiffness"):
-            if not an[name]:
-                raise InputError(src, f"analysis.{name}", "a non-empty list")
-        if min(an["orders"]) < 1:
-            raise InputError(src, "analysis.orders", f"orders >= 1, got {an['orders']}")
-    if not 0 < an["pinv_rcond"] < 1:
-        raise InputError(src, "analysis.pinv_rcond", f"in (0, 1), got {an['pinv_rcond']}")
-    if an["residual_tol"] <= 0:
-        raise InputError(src, "analysis.residual_tol", f"> 0, got {an['residual_tol']}")
-    if an["pin_particle"] < -1:
-        raise InputError(src, "analysis.pin_particle", f"-1 or a particle index >= 0, got "
-                         f"{an['pin_particle']}")
+    for method in registry.registered():  # each method checks its keys' values
+        if method.check is not None:
+            method.check(src, an)
     scene["solver"]["options"] = solver_options(src, scene["solver"]["options"],
                                                 Path(scene["output"]["dir"]))
 
@@ -376,11 +354,13 @@ def to_toml(scene: dict) -> str:
 
 
 def describe() -> str:
-    """The scene format, for --help."""
+    """The scene format, for --help (a method's keys say whose they are)."""
+    owner = {name: m.name for m in registry.registered() for name in m.keys}
     out = []
-    for section, keys in SCHEMA.items():
+    for section, keys in schema().items():
         out.append(f"  [{section}]")
         for name, key in keys.items():
             default = "(none)" if key.default is None else json.dumps(key.default)
-            out.append(f"    {name} = {default}\n        {key.kind}: {key.doc}")
+            whose = f" (method {owner[name]})" if section == "analysis" and name in owner else ""
+            out.append(f"    {name} = {default}\n        {key.kind}{whose}: {key.doc}")
     return "\n".join(out)

@@ -1,10 +1,16 @@
 """A study: one scene, every requested stiffness ratio and method, results on disk.
 
 The runner reads (or generates) the packing, builds the modelled network (rattlers and,
-if asked, the Section 4 filtering removed) and, for each k_t/k_n, computes the requested
-methods only (granfem.methods). Results are rewritten atomically after each stiffness
-ratio, so an interrupted study loses at most the ratio in progress and, run again with
-the same scene, resumes after the last finished one. ``results.json`` says what was
+if asked, the Section 4 filtering removed) and, for each k_t/k_n, computes the rows the
+requested methods report (granfem.methods). Results are rewritten atomically after each
+stiffness ratio, so an interrupted study loses at most the ratio in progress.
+
+Resume: a record is identified by its key (kt_over_kn as the exact float, method, and the
+method's axes: order, predictor, stiffness). Run again, a scene computes only the rows it
+asks for that are not finished (a new ratio, order, predictor or stiffness variant, a new
+method); settings that change finished numbers (the packing, the contact law, the
+filtering, the solver options, the methods' other keys, whether the exact field is
+computed) make it another scene (:func:`fingerprint`). ``results.json`` says what was
 modelled and what was skipped, and where the run's time went (granfem.timing).
 """
 
@@ -20,11 +26,11 @@ from mpi4py import MPI
 import granfem
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
-from granfem.methods import RatioStudy
+from granfem.methods import RatioStudy, computes_exact, registry
 from granfem.model.loadings import loadings_for
 from granfem.model.network import network_of
 from granfem.output import folder
-from granfem.output.results import atomic_write, record_key, write_results
+from granfem.output.results import atomic_write, record_key, write_csv, write_results
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
 from granfem.packing.readers import read_any
@@ -106,34 +112,71 @@ def pin_node(network, particle: int, source) -> int:
     return int(hit[0])
 
 
-def fingerprint(scene: dict, packing) -> str:
-    """Resume key: the scene's settings (not its output, not its list of ratios) and the
-    packing's content (its arrays, wherever they came from)."""
+def settings(scene: dict) -> dict:
+    """The scene without what lists rows (the methods, and each method's row keys: orders,
+    predictors, stiffness), but with whether the exact field is computed (it adds error
+    columns and deviations to every row): what every finished row depends on."""
+    an = {k: v for k, v in scene["analysis"].items()
+          if k not in registry.row_keys() | {"methods", "compare_exact"}}
+    return {**scene, "analysis": {**an, "exact_field": computes_exact(scene)}}
+
+
+def _content(packing) -> str:
     digest = hashlib.sha256()
     for array in (packing.box, packing.x, packing.r, packing.contacts, packing.shift):
         digest.update(np.ascontiguousarray(array).tobytes())
-    return scenes.fingerprint(scene, content=digest.hexdigest()[:16])
+    return digest.hexdigest()[:16]
+
+
+def fingerprint(scene: dict, packing) -> str:
+    """Resume key: the scene's :func:`settings` (not its output, not its list of ratios)
+    and the packing's content (its arrays, wherever they came from)."""
+    return scenes.fingerprint(settings(scene), content=_content(packing))
+
+
+def fingerprints(scene: dict, packing) -> tuple[str, str]:
+    """The scene's fingerprint, and the one of results written before rows were keyed
+    (the whole analysis section: such results resume only with the same lists)."""
+    content = _content(packing)
+    return (scenes.fingerprint(settings(scene), content=content),
+            scenes.fingerprint(scene, content=content))
+
+
+def wanted_rows(scene: dict) -> dict[str, list[dict]]:
+    """Method name -> the rows the scene asks of it, in the registry's order."""
+    methods = scene["analysis"]["methods"]
+    return {m.name: m.rows(scene) for m in registry.registered() if m.name in methods}
+
+
+def wanted_keys(scene: dict) -> set[tuple]:
+    """The record keys of every row the scene asks for, at every ratio."""
+    columns = registry.key_columns()
+    return {record_key({"kt_over_kn": ratio, "method": name, **row}, columns)
+            for ratio in scene["contact"]["kt_over_kn"]
+            for name, rows in wanted_rows(scene).items() for row in rows}
+
+
+def missing_rows(scene: dict, ratio: float, done: set[tuple]) -> dict[str, list[dict]]:
+    """The rows at ``ratio`` the scene asks for and ``done`` (record keys) lacks."""
+    columns = registry.key_columns()
+    out = {}
+    for name, rows in wanted_rows(scene).items():
+        todo = [row for row in rows if record_key({"kt_over_kn": ratio, "method": name, **row},
+                                                  columns) not in done]
+        if todo:
+            out[name] = todo
+    return out
 
 
 def modelled(scene: dict) -> dict:
     """What this scene models and what it skips, and why (for the log and results.json)."""
     an = scene["analysis"]
-    methods = an["methods"]
-    exact = "global" in methods or an["compare_exact"]
-    sub = "subassembly" in methods
-    return {
-        "methods": list(methods),
-        "loadings": list(loadings_for(an["quantities"])),
-        "global_solve": ("run: requested" if "global" in methods else
-                         "run for compare_exact (no global rows)" if exact else
-                         "skipped: neither requested nor compare_exact"),
-        "subassembly_diagnostics": ("condition numbers and worst mode" if sub and
-                                    an["diagnostics"] else "skipped: diagnostics = false"
-                                    if sub else "no sub-assembly"),
-        "deviation_statistics": ("computed" if sub and exact else "skipped: needs the exact "
-                                 "field (compare_exact)" if sub else "no sub-assembly"),
-        "xdmf": "written" if scene["output"]["xdmf"] else "skipped: output.xdmf = false",
-    }
+    out = {"methods": list(an["methods"]), "loadings": list(loadings_for(an["quantities"]))}
+    for method in registry.registered():
+        if method.modelled is not None:
+            out.update(method.modelled(scene))
+    out["xdmf"] = "written" if scene["output"]["xdmf"] else "skipped: output.xdmf = false"
+    return out
 
 
 def metadata(scene, network, comm, log, key, phases) -> dict:
@@ -165,24 +208,33 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
     with phases("network"):
         network = agreed(comm, model_network, packing, result)
         pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")
-        key = fingerprint(scene, packing)
+        accepted = fingerprints(scene, packing)  # this scene's, and its earlier form
+        key = accepted[0]
         for message in packing_warnings(packing):
             log.warn(message)
         introduce(log, network, scene)
     ratios = scene["contact"]["kt_over_kn"]
+    key_columns, columns = registry.key_columns(), registry.columns()
+    wanted = wanted_keys(scene)
     with phases("output"):
-        records = agreed(comm, folder.prepare, out_dir, key, ratios, fresh, root=0)
+        records = agreed(comm, folder.prepare, out_dir, accepted,
+                         lambda r: record_key(r, key_columns) in wanted, fresh, root=0)
         agreed(comm, atomic_write, out_dir / "scene.resolved.toml", scenes.to_toml(scene),
                root=0)
-    done = {folder.ratio_label(r["kt_over_kn"]) for r in records}
+    done = {record_key(r, key_columns) for r in records}
     for ratio in ratios:
-        if folder.ratio_label(ratio) in done:
-            log(f"kt/kn = {ratio:g}: already in {out_dir / 'results.json'}, skipped (resume)")
+        label = folder.ratio_label(ratio)
+        missing = missing_rows(scene, ratio, done)
+        if not missing:
+            log(f"kt/kn = {label}: already in {out_dir / 'results.json'}, skipped (resume)")
             continue
-        log(f"kt/kn = {ratio:g}")
+        reused = sum(1 for r in records if r["kt_over_kn"] == ratio)
+        log(f"kt/kn = {label}" + (f": {reused} rows reused, "
+                                  f"{sum(map(len, missing.values()))} to compute (resume)"
+                                  if reused else ""))
         study = RatioStudy(scene, network, ratio, pinned, comm, log, out_dir, phases)
         try:
-            new = study.records()
+            new = study.records(missing)
         finally:
             study.destroy()
         with phases("output"):
@@ -190,11 +242,19 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
             for rec in new:
                 log(summary(rec))
             records += new
-            records.sort(key=lambda r: tuple(str(x) for x in record_key(r)))
+            done |= {record_key(r, key_columns) for r in new}
+            records.sort(key=lambda r: tuple(str(x) for x in record_key(r, key_columns)))
             meta = metadata(scene, network, comm, log, key, phases)
-            agreed(comm, write_results, out_dir, records, meta, root=0)
+            agreed(comm, write_results, out_dir, records, meta, columns, root=0)
+    with phases("output"):  # a results.csv deleted by hand is made again from the records
+        agreed(comm, _rebuild_csv, out_dir, records, columns, root=0)
     log(f"results in {out_dir}")
     return records
+
+
+def _rebuild_csv(out_dir: Path, records, columns):
+    if records and not (out_dir / "results.csv").exists():
+        write_csv(out_dir, records, columns)
 
 
 def introduce(log, network, scene):
@@ -222,9 +282,7 @@ def agree_on_records(comm, records: list[dict]) -> list[dict]:
 
 def summary(rec: dict) -> str:
     """One log line per record."""
-    label = rec["method"]
-    if rec["method"] == "subassembly":
-        label += f" m={rec['order']} {rec['stiffness']}"
+    label = registry.lookup(rec["method"]).label(rec)
     pred = f" ({rec['predictor']})" if rec["predictor"] else ""
     values = "  ".join(f"{name}/kn = {rec[name]:.6g}" for name in ("K", "G")
                        if rec.get(name) is not None)

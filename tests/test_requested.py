@@ -76,6 +76,39 @@ def test_bulk_modulus_alone_solves_one_loading(shared_tmp):
     assert all(r["G"] is None and r["K"] > 0 for r in records)
 
 
+def test_tensor_rows_of_every_field_method(shared_tmp):
+    """quantities = ["tensor"]: the global, affine and sub-assembly rows carry the stiffness
+    tensor and its anisotropy; on a regular triangular lattice (each patch solves the
+    whole fluctuation, which is zero) every order's tensor is the exact one."""
+    from helpers import write_scene
+
+    from granfem.packing.lattice import triangular_lattice
+
+    text = """
+[packing]
+file = "packing.h5"
+[contact]
+kt_over_kn = [0.5]
+[analysis]
+methods = ["global", "mean_field_exact", "subassembly"]
+orders = [1, 2]
+quantities = ["tensor"]
+[output]
+dir = "out"
+"""
+    records = run(scenes.load(write_scene(shared_tmp, text, packing=triangular_lattice(6, 6))),
+                  fresh=True)
+    exact = by_key(records)[("global", None, "stress")]["tensor"]
+    scale = np.abs(exact).max()
+    for r in records:
+        assert np.asarray(r["tensor"]).shape == (3, 3), r["method"]
+        np.testing.assert_allclose(r["tensor"], exact, rtol=0, atol=1e-12 * scale)
+        assert r["anisotropy"] == pytest.approx(0.0, abs=1e-12)
+    lines = (shared_tmp / "out" / "results.csv").read_text().splitlines()
+    column = lines[0].split(",").index("anisotropy")
+    assert all(line.split(",")[column] != "" for line in lines[1:])
+
+
 def test_switches_do_not_change_the_moduli(shared_tmp):
     """Quantities, compare_exact and diagnostics change what is computed, not the numbers."""
     full, _, _ = study(shared_tmp, 'methods = ["global", "subassembly", "mean_field"]\n'

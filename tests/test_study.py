@@ -12,7 +12,7 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
-from granfem.output.results import COLUMNS
+from granfem.methods import registry
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
 from granfem.study import run
 
@@ -75,7 +75,7 @@ def test_study_writes_results_and_resumes(shared_tmp):
     records = run(scene)
     out = shared_tmp / "out"
     lines = (out / "results.csv").read_text().splitlines()
-    assert lines[0].split(",") == list(COLUMNS)
+    assert lines[0].split(",") == list(registry.columns())
     assert len(lines) == 1 + 2 * 5  # per ratio: global x2, mean_field, mean_field_exact x2
     data = json.loads((out / "results.json").read_text())
     assert data["metadata"]["ranks"] == MPI.COMM_WORLD.Get_size()
@@ -89,7 +89,7 @@ def test_study_writes_results_and_resumes(shared_tmp):
     again = run(scene)
     assert [r["K"] for r in again] == [r["K"] for r in records]
     assert [r["wall_s"] for r in again] == [r["wall_s"] for r in records]
-    # a new ratio in the same scene is a new study (the fingerprint changed): all recomputed
+    # a shorter list of ratios reuses the finished one (the other is copied aside)
     scene["contact"]["kt_over_kn"] = [0.5]
     assert len(run(scene)) == 5
 

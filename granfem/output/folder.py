@@ -4,8 +4,8 @@ Run on rank 0 only (through ``granfem.errors.agreed``, so that every rank learns
 failure). A folder holds the results of one scene (its fingerprint, in results.json):
 
 - temporaries of an interrupted write (``.xdmf-*`` folders, ``.*.tmp`` files) are removed;
-- XDMF fields of a stiffness ratio that did not finish are removed (its records were never
-  written, so a resumed run makes them again);
+- XDMF fields of a row that did not finish are removed (its record was never written, so
+  a resumed run makes them again); the records name their field files (``fields``);
 - another scene's results are refused, or with ``fresh`` moved aside into
   ``previous-<UTC time>/`` (nothing computed is lost), as are records that the scene no
   longer asks for;
@@ -25,16 +25,37 @@ from pathlib import Path
 from granfem.errors import InputError
 
 RESULT_FILES = ("results.json", "results.csv", "scene.resolved.toml")
-_FIELD_FILE = re.compile(r"_kt(?P<ratio>[^_]+)_(particles|contacts)\.(xdmf|h5)$")
+FIELD_PARTS = ("particles", "contacts")  # granfem.output.xdmf writes <stem>_<part>.xdmf/.h5
+_FIELD_FILE = re.compile(r"^(?P<stem>.+_kt(?P<ratio>[^_]+))_(?:" + "|".join(FIELD_PARTS)
+                         + r")\.(?:xdmf|h5)$")
 
 
 def ratio_label(ratio: float) -> str:
-    """How a stiffness ratio appears in file names (``global_kt0.5_particles.xdmf``)."""
-    return f"{ratio:g}"
+    """How a stiffness ratio appears in file names and the log: ``%g`` where that gives the
+    value back exactly (``0.5``, ``1``, ``0.0001``), else the shortest string that does
+    (``0.5000001``): two ratios never share a label, and ``float(label) == ratio``."""
+    short = f"{ratio:g}"
+    return short if float(short) == ratio else repr(float(ratio))
 
 
-def prepare(out_dir: Path, fingerprint: str, ratios, fresh: bool) -> list[dict]:
-    """Make ``out_dir`` ready for a scene; returns the finished records to resume from."""
+def field_stem(ratio: float, method: str, parts=()) -> str:
+    """The stem of a row's field files: ``global_kt0.5``, ``subassembly_m2_local_kt0.5``
+    (the method, its variant's parts, the ratio); the records keep it as ``fields``."""
+    return "_".join([method, *parts]) + f"_kt{ratio_label(ratio)}"
+
+
+def field_file(name: str) -> dict | None:
+    """A field file's stem and ratio label (None if ``name`` is no field file)."""
+    match = _FIELD_FILE.fullmatch(name)
+    return None if match is None else {"stem": match["stem"], "ratio": match["ratio"]}
+
+
+def prepare(out_dir: Path, fingerprints, wanted, fresh: bool) -> list[dict]:
+    """Make ``out_dir`` ready for a scene; returns the finished records to resume from.
+
+    ``fingerprints``: the scene's (granfem.study.fingerprint, and its earlier form);
+    ``wanted(record)``: whether the scene asks for this record (the others are copied
+    aside)."""
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -48,7 +69,7 @@ def prepare(out_dir: Path, fingerprint: str, ratios, fresh: bool) -> list[dict]:
     previous = read_previous(out_dir)
     records = []
     if previous is not None:
-        same = previous.get("metadata", {}).get("scene_fingerprint") == fingerprint
+        same = previous.get("metadata", {}).get("scene_fingerprint") in set(fingerprints)
         if not same and not fresh:
             raise InputError(out_dir, "output.dir", "a folder for this scene, but it holds "
                              "another scene's results (a different packing or settings); "
@@ -56,19 +77,29 @@ def prepare(out_dir: Path, fingerprint: str, ratios, fresh: bool) -> list[dict]:
                              "aside into previous-<time>/")
         if same and not fresh:
             records = previous.get("records", [])
-        wanted = {ratio_label(r) for r in ratios}
-        dropped = [r for r in records if ratio_label(r["kt_over_kn"]) not in wanted]
+        dropped = [r for r in records if not wanted(r)]
         if not same:
             move_aside(out_dir, "another scene's results")
         elif dropped:
-            move_aside(out_dir, "records of ratios this scene no longer lists", copy=True)
-        records = [r for r in records if ratio_label(r["kt_over_kn"]) in wanted]
-    done = {ratio_label(r["kt_over_kn"]) for r in records}
+            move_aside(out_dir, "records this scene no longer asks for", copy=True)
+        records = [r for r in records if wanted(r)]
+    keep = finished_fields(records)
     for path in out_dir.iterdir():
-        match = _FIELD_FILE.search(path.name)
-        if match and match["ratio"] not in done and path.is_file():
-            path.unlink()  # fields of a ratio that did not finish (or of a fresh start)
+        found = field_file(path.name)
+        if found and not keep(found) and path.is_file():
+            path.unlink()  # fields of a row that did not finish (or of a fresh start)
     return records
+
+
+def finished_fields(records):
+    """Whether a field file (:func:`field_file`) belongs to a finished record: its stem is
+    a record's ``fields``; records written before they named their files (no ``fields``
+    key in any) keep every field file of their ratios."""
+    if any("fields" in r for r in records):
+        stems = {r["fields"] for r in records if r.get("fields")}
+        return lambda found: found["stem"] in stems
+    labels = {f"{r['kt_over_kn']:g}" for r in records}
+    return lambda found: found["ratio"] in labels
 
 
 def read_previous(out_dir: Path) -> dict | None:
@@ -91,7 +122,7 @@ def move_aside(out_dir: Path, why: str, copy: bool = False) -> Path:
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     target = Path(tempfile.mkdtemp(dir=out_dir, prefix=f"previous-{stamp}-"))
     for path in sorted(out_dir.iterdir()):
-        if path.is_file() and (path.name in RESULT_FILES or _FIELD_FILE.search(path.name)):
+        if path.is_file() and (path.name in RESULT_FILES or field_file(path.name)):
             (shutil.copy2 if copy else shutil.move)(str(path), str(target / path.name))
     print(f"granfem: {why} {'copied' if copy else 'moved'} to {target}", flush=True)
     return target

@@ -1,8 +1,10 @@
 """results.csv and results.json, written atomically (temporary file + rename).
 
-One record per (kt_over_kn, method, order, predictor, stiffness). The CSV holds the
-columns below (empty where a quantity was not computed); the JSON holds the same records
-with every extra field (stiffness tensor, residuals, diagnostics) and the run's metadata.
+One record per row of a method at a stiffness ratio, identified by its key columns
+(kt_over_kn, method and the methods' axes: order, predictor, stiffness). The CSV holds the
+columns the methods report (granfem.methods.registry.columns; empty where a quantity was
+not computed); the JSON holds the same records with every extra field (stiffness tensor,
+residuals, diagnostics) and the run's metadata.
 """
 
 from __future__ import annotations
@@ -15,11 +17,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
-COLUMNS = ("kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
-           "error_K", "error_G", "wall_s", "residual_force", "residual_moment", "floppy_modes",
-           "maxwell_floppy_modes", "floppy_modes_exact", "anisotropy", "flags")
-KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
 
 
 def atomic_write(path, text: str) -> None:
@@ -55,24 +52,31 @@ def _plain(value):
     return value
 
 
-def record_key(record: dict) -> tuple:
-    return tuple("" if record.get(k) is None else record.get(k) for k in KEY)
+def record_key(record: dict, key_columns) -> tuple:
+    """A record's identity: its values of ``key_columns`` ("" where it has none); the
+    ratio is kept as the exact float (two ratios are one only if equal)."""
+    return tuple("" if record.get(k) is None else record.get(k) for k in key_columns)
 
 
-def to_csv(records: list[dict]) -> str:
+def to_csv(records: list[dict], columns) -> str:
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for rec in records:
-        row = {k: ("" if rec.get(k) is None else rec[k]) for k in COLUMNS}
+        row = {k: ("" if rec.get(k) is None else rec[k]) for k in columns}
         row["flags"] = "; ".join(rec.get("flags") or [])
         writer.writerow(row)
     return buf.getvalue()
 
 
-def write_results(out_dir, records: list[dict], metadata: dict) -> None:
-    """Write results.json first and results.csv second, each atomically."""
+def write_results(out_dir, records: list[dict], metadata: dict, columns) -> None:
+    """Write results.json first and results.csv (``columns``) second, each atomically."""
     out_dir = Path(out_dir)
     atomic_write(out_dir / "results.json",
                  json.dumps(_plain({"metadata": metadata, "records": records}), indent=1))
-    atomic_write(out_dir / "results.csv", to_csv(records))
+    write_csv(out_dir, records, columns)
+
+
+def write_csv(out_dir, records: list[dict], columns) -> None:
+    """results.csv alone (also to rebuild it from results.json's records)."""
+    atomic_write(Path(out_dir) / "results.csv", to_csv(records, columns))

@@ -1,9 +1,11 @@
 """The records of the paper's runs (each scene's ``results.json``), by method and kt/kn.
 
-A record is one row of a study (granfem.study): ``method`` ``global`` (exact),
-``mean_field`` (Eq. 21), ``mean_field_exact`` (the affine field over the actual contacts) or
-``subassembly`` (with ``order`` m, ``predictor`` stress/energy and ``stiffness``
-local/average). K and G are in units of kn.
+A record is one row of a study (granfem.study) of a registered method
+(granfem.methods.registry): ``global`` (exact), ``mean_field`` (Eq. 21),
+``mean_field_exact`` (the affine field over the actual contacts) or ``subassembly`` (with
+``order`` m, ``predictor`` stress/energy and ``stiffness`` local/average). K and G are in
+units of kn. The selectors below are checked against the registry (a method or an axis
+that does not exist is an error at import, not an empty figure).
 """
 
 from __future__ import annotations
@@ -14,16 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
+from granfem.methods import registry
 from granfem.paper.scenes import PaperScene
 
-EXACT = {"method": "global", "predictor": "stress"}
-EQ21 = {"method": "mean_field"}
-AFFINE = {"method": "mean_field_exact", "predictor": "stress"}
+EXACT = registry.row("global", predictor="stress")
+EQ21 = registry.row("mean_field")
+AFFINE = registry.row("mean_field_exact", predictor="stress")
 
 
 def subassembly(order: int, predictor: str = "stress", stiffness: str = "local") -> dict:
-    return {"method": "subassembly", "order": order, "predictor": predictor,
-            "stiffness": stiffness}
+    return registry.row("subassembly", order=order, predictor=predictor, stiffness=stiffness)
 
 
 @dataclass
@@ -62,7 +64,8 @@ class Run:
         return kt, values
 
     def orders(self, **what) -> list[int]:
-        return sorted({int(r["order"]) for r in self.select(method="subassembly", **what)})
+        return sorted({int(r["order"]) for r in self.select(**registry.row("subassembly"),
+                                                             **what)})
 
 
 def read_run(scene: PaperScene, out_dir: Path) -> Run | None:

@@ -48,7 +48,7 @@ def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
         folder = out / "runs" / item.name
         scene["output"]["dir"] = str(folder)
         renew = fresh or changed(scene, folder, comm)
-        done = not renew and finished(folder, scene["contact"]["kt_over_kn"])
+        done = not renew and finished(folder, scene)
         log(f"== {item.name} ({item.particles} particles)"
             + (": the scene changed, recomputed (the old results moved aside)"
                if renew and not fresh else ": done before, reused" if done else ""))
@@ -69,23 +69,28 @@ def run_scenes(found, out: Path, comm, fresh: bool, log) -> list[dict]:
     return timings
 
 
-def finished(folder: Path, ratios) -> bool:
-    """Whether the folder's results already hold every ratio of the scene."""
+def finished(folder: Path, scene: dict) -> bool:
+    """Whether the folder's results already hold every row the scene asks for (each ratio,
+    method, order, predictor and stiffness variant: granfem.study.wanted_keys)."""
+    from granfem.methods import registry
+    from granfem.output.results import record_key
+    from granfem.study import wanted_keys
+
     path = Path(folder) / "results.json"
     if not path.exists():
         return False
     try:
         records = json.loads(path.read_text())["records"]
-    except (ValueError, KeyError):
+        have = {record_key(r, registry.key_columns()) for r in records}
+    except (ValueError, KeyError, TypeError, AttributeError):
         return False
-    have = {f"{r['kt_over_kn']:g}" for r in records}
-    return all(f"{k:g}" in have for k in ratios)
+    return wanted_keys(scene) <= have
 
 
 def changed(scene: dict, folder: Path, comm) -> bool:
     """Whether ``folder`` holds results of another version of the scene (its settings or
     its packing changed): those are moved aside and the scene recomputed (collective)."""
-    from granfem.study import fingerprint, load_packing
+    from granfem.study import fingerprints, load_packing
 
     path = Path(folder) / "results.json"
     if not path.exists():
@@ -94,7 +99,7 @@ def changed(scene: dict, folder: Path, comm) -> bool:
         old = json.loads(path.read_text())["metadata"]["scene_fingerprint"]
     except (ValueError, KeyError):
         return False  # unreadable: the runner refuses it and says so
-    return old != fingerprint(scene, load_packing(scene, comm))
+    return old not in fingerprints(scene, load_packing(scene, comm))
 
 
 def draw(found, out: Path, timings: list[dict], quick: bool) -> dict:
