@@ -422,7 +422,7 @@ def test_results_json_writes_any_metadata(tmp_path):
 
     meta = {"bytes": b"\x00b", "complex": 1 + 1j, "set": {2, 1}, "object": Odd(),
             "numpy": np.complex128(1j), "array": np.array([b"x"])}
-    write_results(tmp_path, [], meta)
+    write_results(tmp_path, [], meta, columns=("kt_over_kn",))
     saved = json.loads((tmp_path / "results.json").read_text())["metadata"]
     assert saved == {"bytes": "\x00b", "complex": "(1+1j)", "set": [1, 2],
                      "object": "odd object", "numpy": "1j", "array": ["x"]}
