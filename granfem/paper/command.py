@@ -213,7 +213,10 @@ def _plain(value):
 def find_scenes(folder: Path, quick: bool):
     """The paper's scenes of ``folder`` (granfem.paper.scenes.discover), each checked against
     its study's needs; a scene or packing that cannot be read is an InputError naming it."""
+    from granfem import scene as scenes
     from granfem.errors import InputError
+    from granfem.packing.io import read_header
+    from granfem.packing.readers import read_any
     from granfem.paper.scenes import STUDIES, discover
 
     if not folder.is_dir():
@@ -222,18 +225,13 @@ def find_scenes(folder: Path, quick: bool):
         study = path.stem.split("_")[0]
         if study not in STUDIES:
             continue
-        from granfem import scene as scenes
-        from granfem.packing.readers import read_any
-
         scene = scenes.load(path)
         check_study(path, study, scene)
         packing = Path(scene["packing"]["file"])
         if not packing.is_file():
             raise InputError(path, "packing.file", f"an existing packing file, got {packing}")
         if packing.suffix.lower() in (".h5", ".hdf5", ".npz"):
-            from granfem.packing.io import read_header
-
-            read_header(packing)
+            read_header(packing)  # shapes only: discover reads the particle count
         else:
             read_any(str(packing))
     return discover(folder, quick=quick)
