@@ -29,6 +29,7 @@ from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
 from granfem.packing.readers import read_any
 from granfem.packing.tiling import tile
+from granfem.solvers.threads import threading_metadata
 from granfem.timing import Phases
 
 RADIUS_RATIO_WARN = 100.0  # radius ratios above this are warned of
@@ -145,6 +146,7 @@ def metadata(scene, network, comm, log, key, phases) -> dict:
     from granfem.solvers.global_solve import petsc_metadata  # the PETSc boundary
 
     return {**versions, **petsc_metadata(), "ranks": comm.Get_size(),
+            "threading": threading_metadata(),
             "scene_fingerprint": key, "modelled": modelled(scene),
             "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
                         **network.statistics()},

@@ -5,6 +5,8 @@ of the same module, at several thread counts, and against LAMMPS, in one run (no
     .venv/bin/python scripts/bench_dem_step.py --packing inputs/packing_G353_N50000.h5 \
         [--ref 2e3baf9] [--threads 1 2] [--lammps] [--steps 1000] [--repeat 3]
     mpiexec -n 2 .venv/bin/python scripts/bench_dem_step.py --lammps-only ...
+    NUMBA_THREADING_LAYER=tbb .venv/bin/python scripts/bench_dem_step.py --tile 2 \
+        --packing inputs/packing_G353_N2000.h5 --threads 2 --jsonl out.jsonl
 
 The packing is compressed affinely by 0.2 % in packing fraction (so that it relaxes) and
 advanced by FIRE with uniform masses at dt_max = 3 dt0, as in the generator's relaxations,
@@ -12,13 +14,18 @@ alternately with the working tree's module at each ``--threads`` count (NUMBA_NU
 must allow the largest), with ``granfem/packing/dem.py`` as of the git revision ``--ref``
 (loaded from ``git show``; serial), and with LAMMPS (``--lammps``: the generator's LAMMPS
 engine, gran/hooke/history, nve/sphere with viscous damping, on the ranks of the run).
-Prints milliseconds per step for each, best of ``--repeat``.
+Prints milliseconds per step for each, best of ``--repeat``, and numba's threading layer
+(the one :mod:`granfem.solvers.threads` chose, or the user's ``NUMBA_THREADING_LAYER``);
+``--tile k`` runs the packing tiled k x k, ``--jsonl`` appends one record per system (the
+threading-layer comparison of docs/benchmarks.md: scripts/bench_threading_layers.sh).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -33,6 +40,8 @@ sys.path.insert(0, str(ROOT))
 from granfem.packing import dem as dem_now  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.search import scale_to  # noqa: E402
+from granfem.packing.tiling import tile  # noqa: E402
+from granfem.solvers.threads import threading_metadata  # noqa: E402
 
 
 def module_at(revision: str):
@@ -91,8 +100,12 @@ def main(argv=None):
     ap.add_argument("--frac", type=float, default=2e-3)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--tile", type=int, default=1, help="tile the packing k x k")
+    ap.add_argument("--jsonl", help="append one JSON record per system to this file")
     a = ap.parse_args(argv)
     packing = read_packing(a.packing)
+    if a.tile > 1:
+        packing = tile(packing, a.tile)
     systems = {}
     if not a.lammps_only:
         for th in a.threads:
@@ -124,6 +137,16 @@ def main(argv=None):
         first = next(iter(best.values()))
         for name, t in best.items():
             print(f"  {name:>22}: {1e3 * t:.2f} ms/step  ({first / t:.2f}x the first)")
+        threading = threading_metadata()
+        print(f"  numba threading layer: {threading['numba_threading_layer']}")
+        if a.jsonl:
+            with open(a.jsonl, "a") as f:
+                for name, t in best.items():
+                    f.write(json.dumps({
+                        "system": name, "ms_per_step": 1e3 * t, "n": packing.n_particles,
+                        "packing": Path(a.packing).name, "tile": a.tile, "steps": a.steps,
+                        "repeat": a.repeat, "load": os.getloadavg()[0],
+                        "busy": os.environ.get("BENCH_BUSY", ""), **threading}) + "\n")
     return 0
 
 

@@ -11,7 +11,9 @@ debs=(python3-petsc4py python3-petsc4py-real python3-mpi4py python3-scipy
       python3-numpy python3-venv openmpi-bin libopenmpi-dev python3-matplotlib
       python3-lammps liblammps0 liblammps-dev   # LAMMPS: the generator's engine = "lammps"
                                                 # (-dev brings the liblammps.so it loads)
-      gcc libc6-dev liblapack3 libblas3)        # granfem/native/kernels.c
+      gcc libc6-dev liblapack3 libblas3         # granfem/native/kernels.c
+      libtbb12)   # not used: numba's TBB layer, present where ParaView/VTK/Yade are, so
+                  # that every machine and CI test granfem's choice of layer beside it
 
 missing=()
 for p in "${debs[@]}"; do

@@ -1,10 +1,112 @@
-"""BLAS threads per rank: the rank's CPU affinity shared among the ranks of its node."""
+"""Threads of a granfem process (granfem.solvers.threads): numba's threading layer, the
+threads per rank of numba and OpenBLAS, and BLAS threads around the solves.
 
+The numba tests run a threaded DEM in a fresh interpreter (numba fixes its layer and pool once
+per process) with an environment built for the case: no MPI launcher's variables unless the
+case sets them, no user's thread settings unless the case sets them."""
+
+import json
 import os
+import subprocess
+import sys
 
+import pytest
 from mpi4py import MPI
 
-from granfem.solvers.threads import blas_threads, threads_per_rank
+from granfem.solvers.threads import NUMBA_LAYER, blas_threads, threads_per_rank
+
+# a threaded DEM of the size of tests/test_dem.py's threaded test (1,000 disks, 2 blocks):
+# compression and FIRE, then the process's threading metadata as JSON on the last line
+DEM_RUN = """
+import json, sys
+from granfem.packing.dem import DEM
+from granfem.packing.gas import initial_gas
+from granfem.packing.params import resolve_params
+from granfem.solvers.threads import threading_metadata
+steps = int(sys.argv[1])
+x, r, box = initial_gas(resolve_params({"n": 1000, "eta0": 0.7, "seed": 3}))
+dem = DEM(x, r, box, kt=0.5, mu=0.3, threads=2)
+dem.run(steps, damping="local", alpha=0.7, servo="rate", edot=[-1e-3, -1e-3])
+dem.run(steps, damping="fire", fire_dt_max=3 * dem.dt0, check_every=50, stop_ratio=0)
+print(json.dumps(threading_metadata()))
+"""
+# a few seconds on a quiet 2-core machine; TBB beside a busy process stalled for > 17 min
+TIMEOUT_S = 300
+CLEAN = ("NUMBA_", "OMP_", "OPENBLAS_", "OMPI_", "PMIX_", "PMI_", "MPI_LOCALNRANKS",
+         "SLURM_", "GOTO_NUM_THREADS")
+
+
+def clean_env(**extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(CLEAN)}
+    env.update(extra)
+    return env
+
+
+def run_dem(env, steps=100, timeout=TIMEOUT_S) -> dict:
+    done = subprocess.run([sys.executable, "-c", DEM_RUN, str(steps)], env=env, timeout=timeout,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def tbb_available(env) -> bool:
+    """Whether numba can load its TBB layer here (libtbb12 installed)."""
+    probe = "from numba.np.ufunc import parallel, tbbpool; parallel._check_tbb_version_compatible()"
+    return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                          timeout=TIMEOUT_S).returncode == 0
+
+
+def test_tbb_is_installed_so_that_the_suite_meets_it():
+    """scripts/install.sh installs libtbb12: the suite runs where numba's default is TBB."""
+    assert tbb_available(clean_env()), "numba cannot load TBB: run scripts/install.sh"
+
+
+def test_numba_runs_the_chosen_layer_although_tbb_is_available():
+    """numba's default would take TBB (installed: the test above); granfem asks for its own."""
+    meta = run_dem(clean_env())
+    assert meta["numba_threading_layer"] == NUMBA_LAYER
+    assert meta["numba_threading_layer_requested"] == NUMBA_LAYER
+
+
+def test_a_users_threading_layer_wins():
+    other = "omp" if NUMBA_LAYER != "omp" else "workqueue"
+    meta = run_dem(clean_env(NUMBA_THREADING_LAYER=other))
+    assert meta["numba_threading_layer"] == other
+
+
+def test_threaded_dem_finishes_beside_a_busy_process():
+    """The threaded DEM (2 threads) with a Python loop busy on one core beside it ends within
+    the timeout (about 100x its quiet time) and runs the chosen layer; nothing is timed."""
+    busy = subprocess.Popen(["timeout", str(2 * TIMEOUT_S), sys.executable, "-c",
+                             "while True: pass"])
+    try:
+        meta = run_dem(clean_env(), steps=1000)
+        assert busy.poll() is None  # the competitor ran throughout
+    finally:
+        busy.kill()
+        busy.wait()
+    assert meta["numba_threading_layer"] == NUMBA_LAYER
+    assert meta["numba_threads"] == min(2, meta["numba_max_threads"])
+
+
+def test_ranks_times_threads_stay_within_the_cores():
+    """Under a launcher that started 2 ranks on the node, numba's threads and OpenBLAS's are
+    held to cores // 2 each (the DEM still cuts its work into 2 blocks)."""
+    meta = run_dem(clean_env(OMPI_COMM_WORLD_LOCAL_SIZE="2"))
+    share = max(1, len(os.sched_getaffinity(0)) // 2)
+    assert meta["local_ranks"] == 2
+    assert meta["numba_threads"] == min(share, meta["numba_max_threads"])
+    if meta["blas"] is not None:
+        assert meta["blas_threads"] == share
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 cores to tell the counts")
+def test_the_users_thread_counts_win_over_the_limit():
+    meta = run_dem(clean_env(OMPI_COMM_WORLD_LOCAL_SIZE="2", NUMBA_NUM_THREADS="2",
+                             OPENBLAS_NUM_THREADS="2"))
+    assert meta["numba_threads"] == 2
+    if meta["blas"] is not None:
+        assert meta["blas_threads"] == 2
 
 
 def test_threads_per_rank_shares_the_affinity_among_the_ranks_on_the_node():

@@ -37,6 +37,7 @@ from granfem.packing.fire import (
     fire_velocities,
 )
 from granfem.packing.neighbours import _wrap, _wrap_one, drift, neighbour_pairs
+from granfem.solvers.threads import numba_threads
 
 
 class Damping(IntEnum):
@@ -297,11 +298,14 @@ class DEM:
         self._work = self._thread_work()
 
     def _thread_work(self):
-        """Blocks and scratch of the threaded kernels (``threads > 1``), else empty ones."""
+        """Blocks and scratch of the threaded kernels (``threads > 1``), else empty ones.
+        numba's threads share the blocks: as many as the blocks, at most this rank's share
+        of the cores (:func:`granfem.solvers.threads.numba_threads`)."""
         nb = self.threads
         if nb <= 1:
             e1, e2, e3 = np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0, 0))
             return (np.zeros(2, np.int64), np.zeros(2, np.int64), e3, e2, e2, e1, e2)
+        numba_threads(nb)
         n = len(self.r)
         return (blocks(len(self.pi), nb), blocks(n, nb), np.zeros((nb, n, 2)),
                 np.zeros((nb, n)), np.zeros((nb, 5)), np.zeros(nb), np.zeros((nb, 3)))

@@ -5,7 +5,8 @@ into contiguous ranges, the particles likewise. Each block accumulates its force
 stress into its own arrays, which are then summed in block order, so a run is deterministic
 for a given thread count (and the same physics as the serial kernels of
 :mod:`granfem.packing.dem_forces` and :mod:`granfem.packing.dem`: only the order of the
-floating-point sums differs).
+floating-point sums differs). numba's threading layer is granfem's choice
+(:mod:`granfem.solvers.threads`), made on import, before any of these kernels can run.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from numba import njit, prange
 from granfem.packing.dem_forces import frictional_pairs
 from granfem.packing.fire import FireAction, fire_mixing, fire_update, fire_velocities
 from granfem.packing.neighbours import _wrap_one, drift
+from granfem.solvers.threads import choose_numba_layer
+
+choose_numba_layer()
 
 
 def blocks(n: int, nb: int) -> np.ndarray:

@@ -42,13 +42,12 @@ from granfem.packing.io import Packing
 from granfem.packing.params import PROTOCOL_VERSION, resolve_params
 from granfem.packing.search import PressureSearch, relax
 from granfem.packing.statistics import packing_statistics
+from granfem.solvers.threads import threading_metadata
 
 
 def make_dem(p, x, r, box) -> DEM:
     kn = p["kn"]
-    threads = int(p.get("threads", 1))
-    if threads > 1:
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    threads = int(p.get("threads", 1))  # numba's count: granfem.solvers.threads
     return DEM(x, r, box, kn=kn, kt=p["kt_ratio"] * kn, mu=p["mu"], dt_frac=p["dt_frac"],
                skin=0.25 * p["mean_diameter"], threads=threads)
 
@@ -164,6 +163,7 @@ def to_packing(dem: DEM, p: dict, elapsed=0.0, history=(), generator="granfem.pa
     filter's mask, the parameters, the generator's versions and the statistics."""
     contacts, shift, fn, ft = dem.contacts()
     attrs = {"generator": generator, "params": p, "generator_versions": generator_versions(),
+             "threading": threading_metadata(),
              "relaxations": list(history), "steps": int(dem.steps),
              "time_s": float(elapsed), "force_convention":
                  "fn > 0 repulsive normal force; ft = f.t with f the force on p by q, "

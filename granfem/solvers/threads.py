@@ -1,4 +1,21 @@
-"""BLAS threads per MPI rank.
+"""The threads of a granfem process: numba's threading layer and thread count for the DEM's
+threaded kernels, and BLAS threads per MPI rank.
+
+numba's layer is chosen here, not left to numba's default order (TBB if ``libtbb12`` is
+installed, as ParaView, VTK and Yade bring it on Debian; then OpenMP; then workqueue): the
+DEM's step makes three short parallel regions, and TBB's workers, spinning in
+``sched_yield`` between them, stalled a 1,000-disk run for more than 17 minutes with another
+process on one of two cores (issue 25). Measured on the threaded kernels, quiet and beside a
+busy process (docs/benchmarks.md, scripts/results/threading_layers_*): :data:`NUMBA_LAYER`.
+A user's ``NUMBA_THREADING_LAYER`` wins. :func:`threading_metadata` records the layer numba
+actually loaded and the thread counts, for the results.
+
+Threads per rank: ranks x threads must not exceed the cores. :func:`cores_per_local_rank`
+is the cores this process may run on shared among the ranks its MPI launcher started on the
+node (from the launcher's environment: no collective call, so it also holds on rank 0 alone,
+where the generator's DEM runs while the other ranks wait in MPI, polling a core each);
+:func:`limit_threads` holds numba and OpenBLAS to it unless the user's environment sets
+their counts (``NUMBA_NUM_THREADS``; ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``).
 
 Debian's OpenBLAS (the one numpy, MUMPS and the native kernels share in this process)
 starts one thread per core. Two ranks on two cores then run four BLAS threads and the
@@ -15,6 +32,11 @@ import contextlib
 import ctypes
 import functools
 import os
+
+NUMBA_LAYER = "workqueue"  # numba's threading layer unless the user's environment names one
+# the launchers' count of the ranks they started on this node (OpenMPI, MPICH/Hydra, Slurm)
+LOCAL_RANKS_ENV = ("OMPI_COMM_WORLD_LOCAL_SIZE", "MPI_LOCALNRANKS", "SLURM_NTASKS_PER_NODE")
+USER_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
 
 
 @functools.cache
@@ -66,3 +88,97 @@ def blas_threads(count: int):
         yield
     finally:
         lib.openblas_set_num_threads(before)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def local_ranks() -> int:
+    """Ranks the MPI launcher started on this node (1 outside a launcher)."""
+    for name in LOCAL_RANKS_ENV:
+        try:
+            return max(1, int(os.environ[name].split("(")[0]))
+        except (KeyError, ValueError):
+            continue
+    return 1
+
+
+def cores_per_local_rank() -> int:
+    """This process's share of its cores: its CPU affinity divided among the local ranks."""
+    return max(1, _cores() // local_ranks())
+
+
+def choose_numba_layer() -> str:
+    """Ask numba for :data:`NUMBA_LAYER` unless the user's ``NUMBA_THREADING_LAYER`` names a
+    layer; returns the layer asked for. numba reads it when it starts its threads (the first
+    parallel call, or ``numba.set_num_threads``); afterwards this changes nothing. Also set
+    in the environment: numba re-reads its configuration from there when a variable changes."""
+    import numba
+
+    layer = os.environ.setdefault("NUMBA_THREADING_LAYER", NUMBA_LAYER)
+    numba.config.THREADING_LAYER = layer
+    return layer
+
+
+@functools.cache
+def limit_threads() -> dict:
+    """Hold numba's pool and OpenBLAS to :func:`cores_per_local_rank` where the user's
+    environment does not set them, and choose numba's layer (once per process; before the
+    first parallel call). Returns the limits: ``numba`` (the most threads a DEM step uses) and
+    ``blas`` (OpenBLAS's count outside the solves that set their own)."""
+    import numba
+
+    share = cores_per_local_rank()
+    choose_numba_layer()
+    pool = numba.config.NUMBA_NUM_THREADS
+    numba_limit = pool if "NUMBA_NUM_THREADS" in os.environ else min(pool, share)
+    lib = _openblas()
+    if lib is not None and not any(name in os.environ for name in USER_BLAS_ENV):
+        lib.openblas_set_num_threads(min(share, lib.openblas_get_num_threads()))
+    return {"numba": numba_limit,
+            "blas": lib.openblas_get_num_threads() if lib is not None else None}
+
+
+def numba_threads(requested: int) -> int:
+    """Set numba's thread count for a threaded DEM of ``requested`` blocks: at most the
+    limit of :func:`limit_threads` (the blocks, and so the physics, stay ``requested``: only
+    how many threads share them changes). Returns the count set."""
+    import numba
+
+    count = max(1, min(int(requested), limit_threads()["numba"]))
+    numba.set_num_threads(count)
+    return count
+
+
+def numba_layer_in_use() -> str | None:
+    """The threading layer numba loaded, or None before its first parallel call."""
+    import numba
+
+    try:
+        return numba.threading_layer()
+    except ValueError:  # "Threading layer is not initialized."
+        return None
+
+
+def threading_metadata() -> dict:
+    """The threads of this process, for the results' metadata: numba's layer (the one it
+    loaded, None if no parallel call ran; and the one asked for), its thread counts, the
+    OpenBLAS configuration and thread count, the cores and the local ranks."""
+    import numba
+
+    layer = numba_layer_in_use()
+    lib = _openblas()
+    blas = None
+    if lib is not None:
+        lib.openblas_get_config.restype = ctypes.c_char_p
+        blas = lib.openblas_get_config().decode(errors="replace").strip()
+    return {"numba_threading_layer": layer,
+            "numba_threading_layer_requested": str(numba.config.THREADING_LAYER),
+            "numba_threads": numba.get_num_threads() if layer is not None else None,
+            "numba_max_threads": int(numba.config.NUMBA_NUM_THREADS),
+            "blas": blas, "blas_threads": lib.openblas_get_num_threads() if lib else None,
+            "cores": _cores(), "local_ranks": local_ranks()}
