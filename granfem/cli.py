@@ -85,9 +85,11 @@ def main(argv: list[str] | None = None) -> int:
 
         from granfem import scene as scenes
         from granfem.errors import GranfemError, agreed
+        from granfem.solvers.threads import limit_threads
         from granfem.study import run
 
     comm = MPI.COMM_WORLD
+    limit_threads()  # numba's layer, and numba and OpenBLAS threads per rank
     try:
         with phases("scene"):
             scene = agreed(comm, scenes.load, args.scene)

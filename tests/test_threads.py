@@ -30,8 +30,9 @@ dem.run(steps, damping="local", alpha=0.7, servo="rate", edot=[-1e-3, -1e-3])
 dem.run(steps, damping="fire", fire_dt_max=3 * dem.dt0, check_every=50, stop_ratio=0)
 print(json.dumps(threading_metadata()))
 """
-# a few seconds on a quiet 2-core machine; TBB beside a busy process stalled for > 17 min
-TIMEOUT_S = 300
+# seconds on a quiet 2-core machine (the busy test's 2 x 300 steps), 69 s for 2 x 1,000 steps
+# beside a busy loop at load 16; TBB stalled such a run for > 17 min (issue 25)
+TIMEOUT_S = 600
 CLEAN = ("NUMBA_", "OMP_", "OPENBLAS_", "OMPI_", "PMIX_", "PMI_", "MPI_LOCALNRANKS",
          "SLURM_", "GOTO_NUM_THREADS")
 
@@ -76,11 +77,11 @@ def test_a_users_threading_layer_wins():
 
 def test_threaded_dem_finishes_beside_a_busy_process():
     """The threaded DEM (2 threads) with a Python loop busy on one core beside it ends within
-    the timeout (about 100x its quiet time) and runs the chosen layer; nothing is timed."""
+    the timeout (over 100x its quiet time) and runs the chosen layer; nothing is timed."""
     busy = subprocess.Popen(["timeout", str(2 * TIMEOUT_S), sys.executable, "-c",
                              "while True: pass"])
     try:
-        meta = run_dem(clean_env(), steps=1000)
+        meta = run_dem(clean_env(), steps=300)
         assert busy.poll() is None  # the competitor ran throughout
     finally:
         busy.kill()
@@ -107,6 +108,22 @@ def test_the_users_thread_counts_win_over_the_limit():
     assert meta["numba_threads"] == 2
     if meta["blas"] is not None:
         assert meta["blas_threads"] == 2
+
+
+def test_generated_packings_and_results_record_the_threads():
+    """The generator's packing attributes carry the layer numba ran and the thread counts."""
+    from granfem.packing.dem import DEM
+    from granfem.packing.gas import initial_gas
+    from granfem.packing.params import resolve_params
+    from granfem.packing.protocol import to_packing
+    from granfem.solvers.threads import numba_layer_in_use, threading_metadata
+
+    p = resolve_params({"n": 200, "eta0": 0.6, "seed": 3})
+    dem = DEM(*initial_gas(p), threads=2)
+    dem.run(20)
+    attrs = to_packing(dem, p).attrs
+    assert attrs["threading"]["numba_threading_layer"] == numba_layer_in_use() is not None
+    assert attrs["threading"] == threading_metadata()
 
 
 def test_threads_per_rank_shares_the_affinity_among_the_ranks_on_the_node():

@@ -4,18 +4,23 @@ threaded kernels, and BLAS threads per MPI rank.
 numba's layer is chosen here, not left to numba's default order (TBB if ``libtbb12`` is
 installed, as ParaView, VTK and Yade bring it on Debian; then OpenMP; then workqueue): the
 DEM's step makes three short parallel regions, and TBB's workers, spinning in
-``sched_yield`` between them, stalled a 1,000-disk run for more than 17 minutes with another
-process on one of two cores (issue 25). Measured on the threaded kernels, quiet and beside a
-busy process (docs/benchmarks.md, scripts/results/threading_layers_*): :data:`NUMBA_LAYER`.
-A user's ``NUMBA_THREADING_LAYER`` wins. :func:`threading_metadata` records the layer numba
-actually loaded and the thread counts, for the results.
+``sched_yield``, stalled a 1,000-disk test for more than 17 minutes with another process on
+one of two cores (issue 25). Measured on the threaded kernels at 8,000 disks on a loaded
+2-core machine (docs/benchmarks.md, scripts/results/threading_layers_N8000.*): TBB stepped
+4-10x slower than workqueue and its processes did not exit within 60-120 s after their work;
+OpenMP, whose threads spin before they sleep, did not finish 1,100 steps in 60 s beside a busy
+process; so :data:`NUMBA_LAYER`. numba starts its threads when the DEM's stepping kernel
+loads (it holds the threaded path), in serial runs too: :mod:`granfem.packing.dem_parallel`
+asks for the layer on import. A user's ``NUMBA_THREADING_LAYER`` wins.
+:func:`threading_metadata` records the layer numba loaded and the thread counts.
 
 Threads per rank: ranks x threads must not exceed the cores. :func:`cores_per_local_rank`
 is the cores this process may run on shared among the ranks its MPI launcher started on the
 node (from the launcher's environment: no collective call, so it also holds on rank 0 alone,
 where the generator's DEM runs while the other ranks wait in MPI, polling a core each);
-:func:`limit_threads` holds numba and OpenBLAS to it unless the user's environment sets
-their counts (``NUMBA_NUM_THREADS``; ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``).
+numba (:func:`numba_threads`, for the DEM) and OpenBLAS (:func:`limit_blas`) are held to it
+unless the user's environment sets their counts (``NUMBA_NUM_THREADS``;
+``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``).
 
 Debian's OpenBLAS (the one numpy, MUMPS and the native kernels share in this process)
 starts one thread per core. Two ranks on two cores then run four BLAS threads and the
@@ -32,6 +37,7 @@ import contextlib
 import ctypes
 import functools
 import os
+import sys
 
 NUMBA_LAYER = "workqueue"  # numba's threading layer unless the user's environment names one
 # the launchers' count of the ranks they started on this node (OpenMPI, MPICH/Hydra, Slurm)
@@ -125,39 +131,55 @@ def choose_numba_layer() -> str:
 
 
 @functools.cache
-def limit_threads() -> dict:
-    """Hold numba's pool and OpenBLAS to :func:`cores_per_local_rank` where the user's
-    environment does not set them, and choose numba's layer (once per process; before the
-    first parallel call). Returns the limits: ``numba`` (the most threads a DEM step uses) and
-    ``blas`` (OpenBLAS's count outside the solves that set their own)."""
+def limit_blas() -> int | None:
+    """Hold OpenBLAS to :func:`cores_per_local_rank` threads (outside the solves that set
+    their own: :func:`blas_threads`) unless the user's environment sets its count; once per
+    process. Returns OpenBLAS's count, or None where another BLAS is loaded."""
+    lib = _openblas()
+    if lib is None:
+        return None
+    if not any(name in os.environ for name in USER_BLAS_ENV):
+        lib.openblas_set_num_threads(min(cores_per_local_rank(), lib.openblas_get_num_threads()))
+    return lib.openblas_get_num_threads()
+
+
+def numba_limit() -> int:
+    """The most threads a numba parallel region may use here: :func:`cores_per_local_rank`,
+    or numba's pool where the user's ``NUMBA_NUM_THREADS`` sized it."""
     import numba
 
-    share = cores_per_local_rank()
-    choose_numba_layer()
-    pool = numba.config.NUMBA_NUM_THREADS
-    numba_limit = pool if "NUMBA_NUM_THREADS" in os.environ else min(pool, share)
-    lib = _openblas()
-    if lib is not None and not any(name in os.environ for name in USER_BLAS_ENV):
-        lib.openblas_set_num_threads(min(share, lib.openblas_get_num_threads()))
-    return {"numba": numba_limit,
-            "blas": lib.openblas_get_num_threads() if lib is not None else None}
+    pool = int(numba.config.NUMBA_NUM_THREADS)
+    return pool if "NUMBA_NUM_THREADS" in os.environ else min(pool, cores_per_local_rank())
+
+
+def limit_threads() -> None:
+    """A process's thread limits, at its start: OpenBLAS's (:func:`limit_blas`) and, if numba
+    is loaded, its layer (numba itself is not imported for this: runs that never load it do
+    not pay its import)."""
+    limit_blas()
+    if "numba" in sys.modules:
+        choose_numba_layer()
 
 
 def numba_threads(requested: int) -> int:
-    """Set numba's thread count for a threaded DEM of ``requested`` blocks: at most the
-    limit of :func:`limit_threads` (the blocks, and so the physics, stay ``requested``: only
-    how many threads share them changes). Returns the count set."""
+    """Set numba's thread count for a threaded DEM of ``requested`` blocks, its layer chosen
+    first: at most :func:`numba_limit` (the blocks, and so the physics, stay ``requested``:
+    only how many threads share them changes). Returns the count set."""
     import numba
 
-    count = max(1, min(int(requested), limit_threads()["numba"]))
+    choose_numba_layer()
+    limit_blas()
+    count = max(1, min(int(requested), numba_limit()))
     numba.set_num_threads(count)
     return count
 
 
 def numba_layer_in_use() -> str | None:
-    """The threading layer numba loaded, or None before its first parallel call."""
-    import numba
-
+    """The threading layer numba loaded, or None before its first parallel call (or where
+    numba is not loaded)."""
+    numba = sys.modules.get("numba")
+    if numba is None:
+        return None
     try:
         return numba.threading_layer()
     except ValueError:  # "Threading layer is not initialized."
@@ -167,9 +189,9 @@ def numba_layer_in_use() -> str | None:
 def threading_metadata() -> dict:
     """The threads of this process, for the results' metadata: numba's layer (the one it
     loaded, None if no parallel call ran; and the one asked for), its thread counts, the
-    OpenBLAS configuration and thread count, the cores and the local ranks."""
-    import numba
-
+    OpenBLAS configuration and thread count, the cores and the local ranks. numba's entries
+    are None where this process never loaded numba."""
+    numba = sys.modules.get("numba")
     layer = numba_layer_in_use()
     lib = _openblas()
     blas = None
@@ -177,8 +199,9 @@ def threading_metadata() -> dict:
         lib.openblas_get_config.restype = ctypes.c_char_p
         blas = lib.openblas_get_config().decode(errors="replace").strip()
     return {"numba_threading_layer": layer,
-            "numba_threading_layer_requested": str(numba.config.THREADING_LAYER),
+            "numba_threading_layer_requested":
+                str(numba.config.THREADING_LAYER) if numba else None,
             "numba_threads": numba.get_num_threads() if layer is not None else None,
-            "numba_max_threads": int(numba.config.NUMBA_NUM_THREADS),
+            "numba_max_threads": int(numba.config.NUMBA_NUM_THREADS) if numba else None,
             "blas": blas, "blas_threads": lib.openblas_get_num_threads() if lib else None,
             "cores": _cores(), "local_ranks": local_ranks()}
