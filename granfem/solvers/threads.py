@@ -114,7 +114,9 @@ def local_ranks() -> int:
 
 
 def cores_per_local_rank() -> int:
-    """This process's share of its cores: its CPU affinity divided among the local ranks."""
+    """This process's share of its cores: its CPU affinity divided among the local ranks.
+    Where the launcher binds each rank to cores of its own (OpenMPI does for 2 ranks) this
+    counts low, never high: ranks x threads stay within the cores either way."""
     return max(1, _cores() // local_ranks())
 
 
