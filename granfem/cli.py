@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         from granfem.study import run
 
     comm = MPI.COMM_WORLD
+    interrupts = Interrupts(comm)
     try:
         with phases("scene"):
             scene = agreed(comm, scenes.load, args.scene)
@@ -95,15 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     except GranfemError as exc:
         return fail(comm, f"granfem: error: {exc}", exc.collective)
     except KeyboardInterrupt:
-        if comm.Get_rank() == 0:
-            print("granfem: interrupted; finished kt_over_kn values are saved", file=sys.stderr)
-        return 130
+        return interrupts.end()
     except Exception:  # a bug, not an input: its traceback, and no rank is left waiting
         import traceback
 
         traceback.print_exc()
         return fail(comm, f"granfem: internal error on rank {comm.Get_rank()} (traceback "
                           f"above)", collective=False)
+    finally:
+        interrupts.close()
     return 0
 
 
@@ -115,10 +116,97 @@ def fail(comm, message: str, collective: bool) -> int:
         if comm.Get_rank() == 0:
             print(message, file=sys.stderr)
         return 1
-    prefix = f"[rank {comm.Get_rank()}] " if comm.Get_size() > 1 else ""
-    print(prefix + message, file=sys.stderr)
-    if comm.Get_size() > 1:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        comm.Abort(1)
+    from granfem.errors import abort
+
+    abort(comm, message)
     return 1
+
+
+INTERRUPTED = "granfem: interrupted; finished kt_over_kn values are saved"
+INTERRUPT_GRACE_S = 2.0  # how long a rank has to end by its own KeyboardInterrupt
+# The watcher: a small process (no MPI, no granfem) that reads the signal numbers Python's
+# C-level handler writes to the wakeup pipe; after a SIGINT it gives the rank the grace to
+# end, then ends it. It leaves when the pipe closes (the rank ended).
+WATCHER = """
+import os, select, signal, sys
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+fd, pid, grace, message = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+while True:
+    data = os.read(fd, 64)
+    if not data:
+        sys.exit(0)
+    if signal.SIGINT in data:
+        break
+ready, _, _ = select.select([fd], [], [], grace)
+while ready and os.read(fd, 64):
+    ready, _, _ = select.select([fd], [], [], grace)
+if not ready:
+    sys.stderr.write(message + chr(10))
+    sys.stderr.flush()
+    os.kill(pid, signal.SIGKILL)
+"""
+
+
+class Interrupts:
+    """SIGINT ends the whole run promptly, on whichever rank it arrives.
+
+    Python turns SIGINT into KeyboardInterrupt only when the main thread next runs Python
+    code, and a rank that ended alone would leave the others waiting for it forever. So the
+    main thread's KeyboardInterrupt ends the job (:meth:`end`: ``MPI_Abort`` under MPI,
+    status 130), and because a rank can stay in native code (a collective call waiting for
+    the others, a factorisation; petsc4py holds the GIL there, so no thread of the rank can
+    act), a watcher process woken by the signal itself (``signal.set_wakeup_fd``) kills a
+    rank that has not ended within ``INTERRUPT_GRACE_S``; mpiexec then ends the others.
+    Results already written stay (every write is atomic; the next run cleans up the run's
+    own temporaries)."""
+
+    def __init__(self, comm):
+        import signal
+        import subprocess
+        import threading
+
+        self.comm, self.ending, self._once = comm, threading.Event(), threading.Lock()
+        self._watcher = None
+        read, write = os.pipe()
+        os.set_blocking(write, False)
+        prefix = f"[rank {comm.Get_rank()}] " if comm.Get_size() > 1 else ""
+        message = (f"{prefix}{INTERRUPTED} (this rank was inside a native call and is "
+                   f"ended by a signal)")
+        try:
+            args = [str(read), str(os.getpid()), str(INTERRUPT_GRACE_S), message]
+            self._watcher = subprocess.Popen([sys.executable, "-S", "-c", WATCHER, *args],
+                                             pass_fds=(read,), stdin=subprocess.DEVNULL,
+                                             start_new_session=True)
+            signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+        except (OSError, ValueError):  # no process to spare, or not the main thread
+            os.close(write)
+            write = None
+        finally:
+            os.close(read)
+        self._write = write  # open while the run lasts: its end tells the watcher to leave
+
+    def close(self):
+        """The run is over: the watcher leaves (its pipe closes)."""
+        import signal
+
+        if self._write is not None:
+            signal.set_wakeup_fd(-1)
+            os.close(self._write)
+            self._write = None
+        if self._watcher is not None:
+            self._watcher.wait()
+
+    def end(self) -> int:
+        """Print the interruption once and end this rank, and the job under MPI (status 130).
+        On one rank it returns 130."""
+        with self._once:
+            first = not self.ending.is_set()
+            self.ending.set()
+        if first:
+            comm = self.comm
+            prefix = f"[rank {comm.Get_rank()}] " if comm.Get_size() > 1 else ""
+            print(prefix + INTERRUPTED, file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            if comm.Get_size() > 1:
+                comm.Abort(130)
+        return 130

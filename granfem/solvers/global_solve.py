@@ -30,7 +30,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from granfem.errors import SolverError, collective
+from granfem.errors import SolverError, agreed_or_abort, collective
 from granfem.model.element import contact_forces
 from granfem.model.equilibrium import residual_parts, section4_residual
 from granfem.model.loadings import LOADINGS
@@ -127,6 +127,20 @@ def petsc_message(exc: PETSc.Error) -> str:
     return lines[-1] if lines else f"PETSc error code {exc.ierr}"
 
 
+def petsc_agreed(comm, what, call, *args):
+    """``call(*args)``, a collective PETSc call that may fail on some ranks only (a viewer's
+    file is opened on rank 0 alone): a PETSc error becomes a SolverError ``what()``: its
+    message, on every rank together, or the job ends if the other ranks stay stuck in the
+    call (granfem.errors.agreed_or_abort). Never a hang."""
+    def attempt():
+        try:
+            return call(*args)
+        except PETSc.Error as exc:
+            raise SolverError(f"{what()}: {petsc_message(exc)}") from None
+
+    return agreed_or_abort(comm, attempt)
+
+
 class GlobalSolver:
     """Pinned copy of the global matrix, one KSP, solves for any affine loading."""
 
@@ -182,12 +196,10 @@ class GlobalSolver:
         self.ksp = PETSc.KSP().create(comm=self.system.comm)
         self.ksp.setOptionsPrefix(PREFIX)
         self.ksp.setOperators(self.matrix)
-        try:
-            self.options = apply_options(self.ksp, options)
-        except PETSc.Error as exc:
-            scene = f", scene options {options}" if options else ""
-            raise collective(SolverError(f"global solver (options prefix -{PREFIX}{scene}): "
-                                         f"{petsc_message(exc)}")) from None
+        scene = f", scene options {options}" if options else ""
+        self.options = petsc_agreed(self.system.comm, lambda: f"global solver (options "
+                                    f"prefix -{PREFIX}{scene})", apply_options, self.ksp,
+                                    options)
         self.ksp.setErrorIfNotConverged(False)
         pc = self.ksp.getPC()
         self.mumps = pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
@@ -196,12 +208,9 @@ class GlobalSolver:
             factor = pc.getFactorMatrix()
             factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
             factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
-        try:
-            with blas_threads(self.blas_threads):
-                self.ksp.setUp()
-        except PETSc.Error as exc:
-            raise collective(SolverError(f"setting up the global solver {self.options}: "
-                                         f"{petsc_message(exc)}")) from None
+        with blas_threads(self.blas_threads):
+            petsc_agreed(self.system.comm, lambda: f"setting up the global solver "
+                         f"{self.options}", self.ksp.setUp)
 
     def infog(self, i: int) -> int:
         """MUMPS's global information INFOG(i) of the factorisation."""
@@ -215,7 +224,8 @@ class GlobalSolver:
         b.assemble()
         x = b.duplicate()
         with blas_threads(self.blas_threads):
-            self.ksp.solve(b, x)
+            petsc_agreed(self.system.comm, lambda: f"global solve {self.options}",
+                         self.ksp.solve, b, x)
         b.destroy()
         reason = self.ksp.getConvergedReason()
         if reason <= 0:
