@@ -170,8 +170,17 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
             log.warn(message)
         introduce(log, network, scene)
     ratios = scene["contact"]["kt_over_kn"]
-    with phases("output"):
+    with phases("output"):  # rank 0 takes the folder's lock here, for the run's life
         records = agreed(comm, folder.prepare, out_dir, key, ratios, fresh, root=0)
+    try:
+        return _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases)
+    finally:
+        folder.release(out_dir)
+
+
+def _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases):
+    out_dir = Path(scene["output"]["dir"])
+    with phases("output"):
         agreed(comm, atomic_write, out_dir / "scene.resolved.toml", scenes.to_toml(scene),
                root=0)
     done = {folder.ratio_label(r["kt_over_kn"]) for r in records}
@@ -192,6 +201,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
             records += new
             records.sort(key=lambda r: tuple(str(x) for x in record_key(r)))
             meta = metadata(scene, network, comm, log, key, phases)
+            agreed(comm, folder.commit, out_dir, ratio, root=0)  # its fields, then its rows
             agreed(comm, write_results, out_dir, records, meta, root=0)
     log(f"results in {out_dir}")
     return records

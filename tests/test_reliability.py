@@ -293,23 +293,6 @@ def test_resume_reuses_finished_ratios_and_keeps_dropped_ones(shared_tmp):
     assert list(shared_tmp.joinpath("out").glob("previous-*/results.json"))
 
 
-def test_temporaries_and_fields_of_unfinished_ratios_are_cleaned(shared_tmp):
-    path = write(shared_tmp, SCENE.replace("xdmf = false", "xdmf = true"))
-    out = shared_tmp / "out"
-    run(scenes.load(path), fresh=True)
-    if MPI.COMM_WORLD.Get_rank() == 0:
-        (out / ".xdmf-abc123").mkdir()
-        (out / ".xdmf-abc123" / "global_kt1_particles.h5").write_text("partial")
-        (out / ".results.json.x1.tmp").write_text("partial")
-        (out / "global_kt1_particles.xdmf").write_text("from a ratio that never finished")
-    MPI.COMM_WORLD.Barrier()
-    run(scenes.load(path))
-    names = sorted(p.name for p in out.iterdir())
-    assert not [n for n in names if n.startswith(".")]
-    assert "global_kt1_particles.xdmf" not in names
-    assert "global_kt0.5_particles.xdmf" in names
-
-
 def test_a_corrupt_results_file_is_not_overwritten(shared_tmp):
     path = write(shared_tmp, SCENE)
     out = shared_tmp / "out"

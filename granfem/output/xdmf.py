@@ -107,7 +107,10 @@ def _write_atomic(path: Path, mesh) -> None:
     """meshio writes NAME.xdmf and NAME.h5 into a temporary folder; both are renamed in."""
     import meshio
 
+    from granfem.output.folder import claim
+
     path.parent.mkdir(parents=True, exist_ok=True)
+    claim(path.parent, [path.name, path.with_suffix(".h5").name])  # the run's (manifest)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=".xdmf-"))
     try:
         meshio.write(tmp / path.name, mesh, file_format="xdmf")
