@@ -209,12 +209,15 @@ class RatioStudy:
 
     def global_solve(self) -> list[dict]:
         """The exact response; keeps the fields for the comparisons."""
+        from granfem.errors import agreed
+        from granfem.scene import petsc_options
         from granfem.solvers.global_solve import solve_global
 
         assembly_s = self.assembled()
         system = self.system
+        options = agreed(self.comm, petsc_options, self.scene, root=0)  # viewer files ready
         solution = solve_global(system, loadings=self.loadings, pin_node=self.pinned,
-                                options=self.scene["solver"]["options"])
+                                options=options)
         self.phases.add("factorisation", solution.timings["factorisation_s"])
         self.phases.add("solves", solution.timings["solves_s"] + solution.timings["residual_s"])
         response, moduli_s = self._evaluate(solution.fields)

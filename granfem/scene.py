@@ -236,20 +236,36 @@ def _check_values(src, scene):
 
 
 # -- what a scene may ask of PETSc ---------------------------------------------------------
-# A scene is data: it never loads code and never writes outside its output folder. Its
-# [solver] options go to the global KSP under the prefix granfem_global_ (the command line
-# stays the user's own and is not checked).
+# A scene is data: it never loads code and never reaches a file outside its output folder.
+# Its [solver] options go to the global KSP under the prefix granfem_global_ (the command
+# line stays the user's own and is not checked).
 OPTION_FAMILIES = ("ksp_", "pc_", "mat_")
 # the inner solvers' prefixes (block Jacobi's blocks, multigrid's levels and coarse grid),
 # each followed by an option of the families above: sub_pc_type, mg_levels_ksp_type
 INNER_PREFIXES = ("sub_", "mg_levels_", "mg_coarse_")
 FORBIDDEN_WORDS = ("python", "dll", "options_file", "debugger", "saws", "draw", "socket",
                    "matlab", "glvis", "yaml", "prefix_push", "prefix_pop", "help")
-VIEWER_WORDS = ("view", "monitor", "converged_reason", "log")
+VIEWER_WORDS = ("view", "monitor", "converged_reason", "converged_rate", "log")
 VIEWER_TYPES = ("ascii", "binary", "hdf5", "vtk")
+# options of PETSc 3.18 (the names in its library, read for this list) that write files of
+# their own choosing, in the working or the system's temporary folder, whatever their value:
+# MUMPS's out-of-core folder, the matrix dumped when a factorisation fails
+# (matrix_factor_error.N), PCMG's binaryoutput, PCASM/PCGASM's subdomains written to a file
+# named by the value, PCNN's coarse matrix
+FILE_OPTIONS = ("mat_mumps_ooc_tmpdir", "mat_factor_dump_on_error", "pc_mg_dump_binary",
+                "pc_asm_print_subdomains", "pc_gasm_print_subdomains",
+                "pc_nn_save_coarse_matrix")
+# MUMPS's Fortran output units ICNTL(1) errors, (2) diagnostics, (3) global information: a
+# unit <= 0 prints nothing and 6 is standard output; any other unit is a file fort.N in the
+# working folder. ICNTL(22) = 1 is out-of-core: factors written to the temporary folder.
+MUMPS_UNITS = (1, 2, 3)
+MUMPS_STDOUT_UNIT = 6
+MUMPS_OUT_OF_CORE = 22
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 _INNER = re.compile("^(?:" + "|".join(INNER_PREFIXES) + ")+")
 _TOKEN = re.compile(r"[A-Za-z0-9_.+\-]*")
+_FILE_PART = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9_.+\-]*")  # no hidden name, no leading '-'
+_MUMPS_ICNTL = re.compile(r"mat_mumps_icntl_(\d+)")
 
 
 def solver_options(src, options: dict, out_dir: Path) -> dict:
@@ -259,11 +275,16 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
     behind the inner solvers' prefixes sub_, mg_levels_, mg_coarse_, whose
     values are numbers, booleans or plain words (``cg``, ``gamg``, ``1e-10``). Refused: any
     name or value that loads code or reaches outside (``*python*``, ``*dll*``,
-    ``options_file``, debuggers, draw/socket/SAWs/Matlab/GLVis viewers). Viewer and
-    monitor options (names with ``view``, ``monitor``, ``converged_reason``, ``log``) may
-    print to standard output (value "" or true) or write a file of the output folder
-    (``ascii:NAME``, ``binary:NAME``, ``hdf5:NAME``, ``vtk:NAME`` with NAME a relative path
-    inside it), which is rewritten to that folder."""
+    ``options_file``, debuggers, draw/socket/SAWs/Matlab/GLVis viewers), the options that
+    write files of their own (``FILE_OPTIONS``), MUMPS output units other than none
+    (<= 0) or standard output (6) and MUMPS out-of-core. A viewer (an option whose name has
+    ``view``, ``monitor``, ``converged_reason``, ``converged_rate``, ``log``, or any value
+    ``TYPE[:...]`` with TYPE a viewer type) prints to standard output (value "" or true) or
+    writes a file of the output folder: ``ascii:NAME``, ``binary:NAME``, ``hdf5:NAME``,
+    ``vtk:NAME`` with NAME relative (sub-folders allowed, made at run time), never hidden,
+    never one of granfem's own files, and inside the folder with symlinks followed. The
+    checked options keep NAME as given (relative, so a resolved scene runs again);
+    :func:`petsc_options` makes the paths for PETSc."""
     checked = {}
     for key, value in options.items():
         field = f"solver.options.{key}"
@@ -278,18 +299,41 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
             raise InputError(src, field, f"an option that neither loads code nor reaches "
                              f"outside the run (a scene is data; '{bad[0]}' is refused; the "
                              f"command line may set it)")
+        _check_file_routes(src, field, _inner(key), value)
         if isinstance(value, bool):
             checked[key] = ("" if value else "false") if _is_viewer(key) else value
         elif isinstance(value, (int, float)):
             checked[key] = value
-        elif _is_viewer(key):
-            checked[key] = _viewer_value(src, field, value, out_dir)
+        elif _is_viewer(key) or value.split(":")[0].lower() in VIEWER_TYPES:
+            checked[key] = _viewer_value(src, field, value, Path(out_dir))
         elif _TOKEN.fullmatch(value):
             checked[key] = value
         else:
             raise InputError(src, field, f"a number, true/false or a plain word (letters, "
                              f"digits, _ . + -), got {value!r}")
     return checked
+
+
+def _check_file_routes(src, field, option: str, value) -> None:
+    """Refuse the options that name a file, a Fortran unit or an out-of-core folder."""
+    if option in FILE_OPTIONS:
+        raise InputError(src, field, "an option that writes no file of its own (PETSc "
+                         "or the solver would write outside the output folder)")
+    icntl = _MUMPS_ICNTL.fullmatch(option)
+    if not icntl or int(icntl[1]) not in MUMPS_UNITS + (MUMPS_OUT_OF_CORE,):
+        return
+    number = value if isinstance(value, int) and not isinstance(value, bool) else None
+    if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
+        number = int(value)
+    if int(icntl[1]) == MUMPS_OUT_OF_CORE:
+        if number != 0:
+            raise InputError(src, field, f"0: MUMPS out-of-core (ICNTL({MUMPS_OUT_OF_CORE})"
+                             f" = 1) writes its factors outside the output folder, got "
+                             f"{value!r}")
+    elif number is None or not (number <= 0 or number == MUMPS_STDOUT_UNIT):
+        raise InputError(src, field, f"a MUMPS output unit that is no file: <= 0 (none) or "
+                         f"{MUMPS_STDOUT_UNIT} (standard output); unit N writes fort.N in "
+                         f"the working folder, got {value!r}")
 
 
 def _inner(key: str) -> str:
@@ -303,8 +347,10 @@ def _is_viewer(key: str) -> bool:
 
 
 def _viewer_value(src, field, value: str, out_dir: Path) -> str:
-    """'' / 'stdout' / 'ascii' print; 'TYPE:NAME[:FORMAT]' writes NAME in the output folder."""
-    if value in ("", "stdout", "ascii"):
+    """'' / 'stdout' / 'ascii' / 'ascii::FORMAT' print; 'TYPE:NAME[:FORMAT...]' writes NAME
+    in the output folder (kept relative; an absolute NAME inside the folder, as older
+    resolved scenes hold, becomes relative)."""
+    if value in ("", "stdout"):
         return value
     parts = value.split(":")
     vtype, name, rest = parts[0], (parts[1] if len(parts) > 1 else ""), parts[2:]
@@ -312,13 +358,87 @@ def _viewer_value(src, field, value: str, out_dir: Path) -> str:
         raise InputError(src, field, f"a viewer of type {'/'.join(VIEWER_TYPES)} "
                          f"('TYPE:FILE[:FORMAT]'), got {value!r}")
     if not name:
-        return value
-    relative = Path(name)
-    if relative.is_absolute() or ".." in relative.parts or not _TOKEN.fullmatch(
-            name.replace("/", "")):
-        raise InputError(src, field, f"a file name inside the output folder (relative, no "
-                         f"'..'), got {name!r}")
-    return ":".join([vtype, str(out_dir / relative), *rest])
+        if vtype in ("", "ascii"):
+            return value  # standard output
+        raise InputError(src, field, f"'{vtype}:FILE' with a file name: without one PETSc "
+                         f"writes its default file in the working folder, got {value!r}")
+    relative = _relative_name(src, field, name, out_dir)
+    _inside(src, field, relative, out_dir, vtype)
+    return ":".join([vtype, relative, *rest])
+
+
+def _relative_name(src, field, name: str, out_dir: Path) -> str:
+    path = Path(name)
+    if path.is_absolute():  # a resolved scene of an older granfem
+        try:
+            path = Path(os.path.normpath(path)).relative_to(os.path.normpath(
+                os.path.abspath(out_dir)))
+        except ValueError:
+            raise InputError(src, field, f"a file name inside the output folder "
+                             f"{out_dir}, got {name!r}") from None
+    from granfem.output.folder import OWN_FILES
+
+    parts = path.parts
+    if not parts or not all(_FILE_PART.fullmatch(p) for p in parts):
+        raise InputError(src, field, f"a file name inside the output folder (relative, "
+                         f"parts of letters, digits, _ . + - not starting with '.' or '-'), "
+                         f"got {name!r}")
+    if parts[0] in OWN_FILES:
+        raise InputError(src, field, f"a file that is not one of granfem's own "
+                         f"({', '.join(OWN_FILES)}), got {name!r}")
+    return "/".join(parts)
+
+
+def _viewer_files(vtype: str, relative: str) -> list[str]:
+    """The files a viewer writes: a binary viewer also writes NAME.info."""
+    return [relative, relative + ".info"] if vtype == "binary" else [relative]
+
+
+def _inside(src, field, relative: str, out_dir: Path, vtype: str) -> None:
+    """Every file of the viewer lies inside the output folder once symlinks are followed."""
+    if ":" in os.path.abspath(out_dir):
+        raise InputError(src, field, f"an output folder whose path has no ':' for a viewer "
+                         f"file (PETSc splits the value at ':'), got {out_dir}")
+    top = os.path.realpath(out_dir)
+    for name in _viewer_files(vtype, relative):
+        target = os.path.realpath(os.path.join(out_dir, name))
+        if os.path.commonpath([top, target]) != top or target == top:
+            raise InputError(src, field, f"a file inside the output folder {out_dir}; "
+                             f"{name!r} leads to {target} (a symlink)")
+
+
+def petsc_options(scene: dict) -> dict:
+    """The scene's [solver] options as PETSc reads them, viewer files ready to be opened.
+
+    Run on rank 0 before PETSc sees the options (through ``granfem.errors.agreed``, so a
+    failure is every rank's error): each viewer file's folder is made inside the output
+    folder, the path is checked again with symlinks followed (one planted since the scene
+    was read is refused), and the file is opened for appending, so that PETSc, which
+    opens it on rank 0 only, cannot fail there alone. Returns the options with each viewer
+    file an absolute path."""
+    out_dir = Path(scene["output"]["dir"])
+    src = "scene"
+    options = {}
+    for key, value in scene["solver"]["options"].items():
+        field = f"solver.options.{key}"
+        parts = value.split(":") if isinstance(value, str) else []
+        if len(parts) < 2 or not parts[1] or parts[0] not in ("",) + VIEWER_TYPES:
+            options[key] = value
+            continue
+        relative = _relative_name(src, field, parts[1], out_dir)
+        for name in _viewer_files(parts[0], relative):
+            path = out_dir / name
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                _inside(src, field, name, out_dir, "ascii")
+                if path.exists() and not path.is_file():
+                    raise InputError(src, field, f"a file name, but {path} is a folder")
+                os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644))
+            except OSError as exc:
+                raise InputError(src, field, f"a viewer file that can be written: {path} "
+                                 f"({exc.strerror or exc})") from None
+        options[key] = ":".join([parts[0], str(out_dir / relative), *parts[2:]])
+    return options
 
 
 def load(path) -> dict:

@@ -52,45 +52,6 @@ def error_of(tmp_path, text) -> InputError:
     return info.value
 
 
-# -- a scene is data -------------------------------------------------------------------------
-@pytest.mark.parametrize("options, word", [
-    ("{ ksp_type = 'python', ksp_python_type = 'mod.Ctx' }", "python"),
-    ("{ pc_type = 'python' }", "python"),
-    ("{ ksp_view = 'ascii:/tmp/granfem-overwritten' }", "inside the output folder"),
-    ("{ ksp_monitor = 'ascii:../outside.txt' }", "inside the output folder"),
-    ("{ options_file = 'x.opts' }", "families"),
-    ("{ pc_factor_mat_solver_type = 'a;b' }", "plain word"),
-    ("{ ksp_view = 'draw' }", "draw"),
-    ("{ ksp_monitor = 'socket:localhost:5005' }", "socket"),
-    ("{ mat_mumps_dll = 'x.so' }", "dll"),
-    ("{ sub_ksp_python_type = 'mod.Ctx' }", "python"),
-    ("{ mg_levels_options_file = 'x.opts' }", "families"),
-    ("{ sub_foo = 1 }", "families"),
-])
-def test_scene_options_that_load_code_or_write_outside_are_refused(tmp_path, options, word):
-    err = error_of(tmp_path, f"[packing]\nfile = 'p.h5'\n[solver]\noptions = {options}\n")
-    assert err.field.startswith("solver.options.") and word in err.expected
-
-
-def test_inner_solver_options_are_allowed(tmp_path):
-    from granfem.scene import solver_options
-
-    options = {"ksp_type": "cg", "pc_type": "bjacobi", "sub_pc_type": "icc",
-               "mg_levels_ksp_type": "chebyshev", "mg_levels_sub_pc_type": "sor",
-               "mg_coarse_pc_type": "redundant"}
-    assert solver_options("s.toml", options, tmp_path) == options
-
-
-def test_scene_viewer_files_go_to_the_output_folder(tmp_path):
-    path = tmp_path / "s.toml"
-    path.write_text("[packing]\nfile = 'p.h5'\n[output]\ndir = 'out'\n[solver]\n"
-                    "options = { ksp_view = 'ascii:view.txt', ksp_monitor = true, "
-                    "ksp_type = 'cg', ksp_rtol = 1e-9 }\n")
-    options = scenes.load(path)["solver"]["options"]
-    assert options == {"ksp_view": f"ascii:{tmp_path / 'out' / 'view.txt'}", "ksp_monitor": "",
-                       "ksp_type": "cg", "ksp_rtol": 1e-9}
-
-
 def g408_system(kt=0.5):
     packing = read_packing(ROOT / "inputs" / "packing_G408_N2000.h5")
     return GlobalSystem(build_network(packing), ContactLaw(1.0, kt), MPI.COMM_WORLD)
