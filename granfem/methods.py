@@ -218,6 +218,11 @@ class RatioStudy:
         options = agreed(self.comm, petsc_options, self.scene, root=0)  # viewer files ready
         solution = solve_global(system, loadings=self.loadings, pin_node=self.pinned,
                                 options=options)
+        if solution.unused_options:  # as -options_left says: misspelled, or never reached
+            message = (f"scene [solver] options never used by PETSc: "
+                       f"{', '.join(solution.unused_options)}")
+            if message not in self.log.warnings:
+                self.log.warn(message)
         self.phases.add("factorisation", solution.timings["factorisation_s"])
         self.phases.add("solves", solution.timings["solves_s"] + solution.timings["residual_s"])
         response, moduli_s = self._evaluate(solution.fields)

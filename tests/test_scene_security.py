@@ -171,3 +171,24 @@ def test_a_resolved_scene_with_viewers_runs_again(shared_tmp):
     again = run(scenes.load(out / "scene.resolved.toml"), fresh=True)
     assert again[0]["K"] == first[0]["K"]
     assert "converged" in (out / "logs" / "r.txt").read_text().lower()
+
+
+def test_scene_options_petsc_never_used_are_warned_of(shared_tmp, capsys):
+    """A misspelled option (ksp_tpye), one of a solver that is never made (sub_pc_type
+    without block Jacobi) or one the solver ignores (ksp_rtol: preonly reads no tolerance)
+    is named once in the log and in results.json's warnings, as PETSc's -options_left would;
+    options that were read (MUMPS's ICNTL(14)) are not."""
+    import json
+
+    text = SCENE.replace("[0.5]", "[0.5, 1.0]") + (
+        "[solver]\noptions = { ksp_tpye = 'cg', sub_pc_type = 'ilu', ksp_rtol = 1e-9, "
+        "mat_mumps_icntl_14 = 80 }\n")
+    path = write_scene(shared_tmp, text)
+    run(scenes.load(path), fresh=True)
+    warnings = json.loads((shared_tmp / "out" / "results.json").read_text())["metadata"][
+        "warnings"]
+    unused = [w for w in warnings if "never used by PETSc" in w]
+    assert unused == ["scene [solver] options never used by PETSc: ksp_tpye, sub_pc_type, "
+                      "ksp_rtol"]
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        assert capsys.readouterr().out.count("never used by PETSc: ksp_tpye") == 1

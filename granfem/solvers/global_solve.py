@@ -66,6 +66,7 @@ class Solution:
     negative_pivots: int | None = None  # MUMPS INFOG(12) of LDL^T: > 0, not positive (prestress)
     timings: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
+    unused_options: list = field(default_factory=list)  # scene options PETSc never read
 
 
 class InsertedOptions:
@@ -78,7 +79,8 @@ class InsertedOptions:
     the next solver."""
 
     def __init__(self, prefix: str, options: dict):
-        self.prefix, self.options, self.added = prefix, dict(options), []
+        self.prefix, self.options = prefix, dict(options)
+        self.added, self.unused = [], []
 
     def insert(self):
         db = PETSc.Options()
@@ -89,10 +91,26 @@ class InsertedOptions:
                 self.added.append(name)
 
     def remove(self):
+        """Take the options out; ``unused`` keeps those no PETSc object read (misspelled,
+        or of a solver that was never made)."""
         db = PETSc.Options()
+        self.unused = [name[len(self.prefix):] for name in self.added if not option_used(name)]
         for name in self.added:
             db.delValue(name)
         self.added = []
+
+
+def option_used(name: str) -> bool:
+    """Whether a PETSc object read option ``name`` (``PetscOptionsUsed``, what
+    ``-options_left`` reports; petsc4py does not expose it)."""
+    import ctypes
+
+    used = ctypes.c_int(0)
+    function = ctypes.CDLL(PETSc.__file__).PetscOptionsUsed
+    function.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.POINTER(ctypes.c_int)]
+    if function(None, name.encode(), ctypes.byref(used)) != 0:
+        return True  # cannot tell: say nothing
+    return bool(used.value)
 
 
 def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
@@ -165,6 +183,7 @@ class GlobalSolver:
         ordering = {"mat_mumps_icntl_7": mumps_ordering(system.comm.Get_size())}
         self._scope = InsertedOptions(PREFIX, {**ordering, **options})
         self._scope.insert()
+        self.scene_options, self.unused_options = list(options), []
         self.ksp = None
         try:
             self._set_up(options)
@@ -247,6 +266,7 @@ class GlobalSolver:
             self.ksp.destroy()
         self.matrix.destroy()
         self._scope.remove()
+        self.unused_options = [k for k in self._scope.unused if k in self.scene_options]
 
 
 def remove_mean_translation(field: np.ndarray, layout) -> None:
@@ -288,6 +308,7 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
     ``timings``: ``factorisation_s`` (pinned copy, options, symbolic and numeric
     factorisation, or the preconditioner's set-up), ``solves_s`` and ``residual_s``."""
     solver = GlobalSolver(system, pin_node=pin_node, options=options)
+    solution = None
     try:
         fields, res_f, res_m, floor, its = {}, {}, {}, {}, {}
         t0 = time.perf_counter()
@@ -299,11 +320,13 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
             res_f[name], res_m[name], floor[name] = equilibrium_residual(
                 system, LOADINGS[name], fields[name])
         residual_s = time.perf_counter() - t0
-        return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
-                        residual_floor=floor, floppy_modes=solver.floppy_modes, iterations=its,
-                        negative_pivots=solver.negative_pivots,
-                        timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
-                                 "residual_s": residual_s},
-                        options=solver.options)
+        solution = Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
+                            residual_floor=floor, floppy_modes=solver.floppy_modes,
+                            iterations=its, negative_pivots=solver.negative_pivots,
+                            timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
+                                     "residual_s": residual_s},
+                            options=solver.options)
     finally:
         solver.destroy()  # also takes the scene's options out of the database
+    solution.unused_options = solver.unused_options
+    return solution
