@@ -39,6 +39,8 @@ def user_files(out: Path) -> dict:
     """A user's files in the output folder, named as granfem's temporaries and fields are
     (and were, before the manifest); rank 0 writes them. Returns name -> content."""
     files = {".notes.tmp": "mine", ".results.tmp": "mine too",
+             ".results.json.abcdefgh.tmp": "named as granfem's temporaries are",
+             ".xdmf-a1b2c3d4/global_kt1_particles.h5": "named as a claimed field is",
              "lattice_kt1_particles.h5": None,  # a packing, read by the scene below
              "other_kt0.5_contacts.xdmf": "<Xdmf/>", "global_kt0.25_particles.h5": "mine",
              ".xdmf-mine/keep.txt": "kept", ".xdmf-abcdefgh/notes.txt": "kept"}
@@ -94,19 +96,26 @@ def test_an_interrupted_runs_temporaries_and_unfinished_fields_are_cleaned(share
     mine = user_files(out)
     unfinished = ["global_kt1_particles.xdmf", "global_kt1_particles.h5"]
     if MPI.COMM_WORLD.Get_rank() == 0:  # the state a run killed during ratio 1.0's fields left
+        folder.lock(out)  # as the run held it
         folder.claim(out, unfinished)
         (out / unfinished[0]).write_text("written before the kill")
         (out / ".xdmf-k2j4h5g6").mkdir()
+        folder.temporary_made(out / ".xdmf-k2j4h5g6")
         (out / ".xdmf-k2j4h5g6" / unfinished[1]).write_text("partial")
-        (out / ".results.json.a1b2c3d4.tmp").write_text("partial")
+        (out / ".results.json.k2j4h5g6.tmp").write_text("partial")
+        folder.temporary_made(out / ".results.json.k2j4h5g6.tmp")
+        (out / "..granfem-manifest.json.k2j4h5g6.tmp").write_text("partial")
+        folder.release(out)  # killed
     MPI.COMM_WORLD.Barrier()
     run(scenes.load(path))
     names = {p.name for p in out.iterdir()}
-    assert not names & {unfinished[0], ".xdmf-k2j4h5g6", ".results.json.a1b2c3d4.tmp"}
+    assert not names & {unfinished[0], ".xdmf-k2j4h5g6", ".results.json.k2j4h5g6.tmp",
+                        "..granfem-manifest.json.k2j4h5g6.tmp"}
     assert {"global_kt0.5_particles.xdmf", "global_kt0.5_particles.h5"} <= names
     assert_kept(out, mine)
     manifest = json.loads((out / folder.MANIFEST_FILE).read_text())
-    assert manifest["pending"] == [] and manifest["files"]["global_kt0.5_particles.h5"] == 0.5
+    assert manifest["pending"] == [] and manifest["temporaries"] == []
+    assert manifest["files"]["global_kt0.5_particles.h5"] == 0.5
 
 
 def test_a_tampered_manifest_cannot_delete_outside_the_folder(shared_tmp):
@@ -140,9 +149,12 @@ def test_a_locked_folder_is_refused_before_anything_is_deleted(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     claimed = ["global_kt1_particles.h5"]
-    folder.claim(out, claimed)  # a pending file of the running run, and its temporary
+    folder.lock(out)  # a pending file of a run and its listed temporary
+    folder.claim(out, claimed)
     (out / claimed[0]).write_text("being written")
     (out / ".results.json.a1b2c3d4.tmp").write_text("being written")
+    folder.temporary_made(out / ".results.json.a1b2c3d4.tmp")
+    folder.release(out)
     holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out / folder.LOCK_FILE)],
                               stdout=subprocess.PIPE, text=True)
     try:
@@ -157,6 +169,7 @@ def test_a_locked_folder_is_refused_before_anything_is_deleted(tmp_path):
         holder.wait()
     assert folder.prepare(out, "f", [0.5], fresh=False) == []  # free again: cleaned up
     assert not (out / claimed[0]).exists()
+    assert not (out / ".results.json.a1b2c3d4.tmp").exists()
     folder.release(out)
 
 

@@ -7,12 +7,12 @@ failure). A folder holds the results of one scene (its fingerprint, in results.j
   the run's life (:func:`lock`, :func:`release`); a second run into the folder is refused
   with the holder's process id, before it reads or deletes anything;
 - the run's own files are listed in a manifest (``.granfem-manifest.json``, written
-  atomically): the result files, and every field file, *pending* from just before it is
-  written (:func:`claim`) and then owned by its stiffness ratio once the ratio's records are
-  written (:func:`commit`). Clean-up deletes only what the manifest lists: temporaries of
-  an interrupted write of a listed file (``.NAME.*.tmp``, ``.xdmf-*`` folders holding only
-  listed files), pending fields and the fields of a ratio that did not finish. A user's
-  file is never deleted or moved, whatever its name;
+  atomically): every field file, *pending* from just before it is written (:func:`claim`)
+  and then owned by its stiffness ratio once the ratio's records are written
+  (:func:`commit`), and every temporary of an atomic write while it exists
+  (:func:`temporary_made`, :func:`temporary_gone`). Clean-up deletes only what the manifest
+  lists (temporaries, pending fields, the fields of a ratio that did not finish) and the
+  manifest's own temporaries: a user's file is never deleted or moved, whatever its name;
 - another scene's results are refused, or with ``fresh`` moved aside into
   ``previous-<UTC time>/`` (nothing computed is lost), as are records that the scene no
   longer asks for;
@@ -37,8 +37,7 @@ RESULT_FILES = ("results.json", "results.csv", "scene.resolved.toml")
 LOCK_FILE = ".granfem.lock"
 MANIFEST_FILE = ".granfem-manifest.json"
 OWN_FILES = RESULT_FILES + (LOCK_FILE, MANIFEST_FILE)  # never a viewer's or a user's to write
-_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp$")  # atomic_write's mkstemp
-_XDMF_TEMPORARY = re.compile(r"^\.xdmf-[a-z0-9_]{8}$")                # xdmf's mkdtemp
+_MANIFEST_TEMPORARY = re.compile(r"^\." + re.escape(MANIFEST_FILE) + r"\.[a-z0-9_]{8}\.tmp$")
 _HELD: dict[str, int] = {}  # folder (real path) -> descriptor of its lock file, this process
 
 
@@ -182,17 +181,19 @@ def read_manifest(out_dir: Path) -> dict:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        return {"files": {}, "pending": []}
+        return {"files": {}, "pending": [], "temporaries": []}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(path, "file", f"granfem's list of the files of its runs here, as "
                          f"JSON ({exc}); move it away (files not listed are never "
                          f"deleted)") from None
     files, pending = data.get("files"), data.get("pending")
+    temporaries = data.get("temporaries", [])
     if not (isinstance(files, dict) and isinstance(pending, list)
-            and all(_plain_name(n) for n in [*files, *pending])
+            and isinstance(temporaries, list)
+            and all(_plain_name(n) for n in [*files, *pending, *temporaries])
             and all(r is None or isinstance(r, (int, float)) for r in files.values())):
         raise InputError(path, "files", "a manifest written by granfem (plain file names)")
-    return {"files": files, "pending": pending}
+    return {"files": files, "pending": pending, "temporaries": temporaries}
 
 
 def write_manifest(out_dir: Path, manifest: dict) -> None:
@@ -230,15 +231,39 @@ def _unlink(path: Path) -> None:
         path.unlink()
 
 
+def temporary_made(path) -> None:
+    """List ``path``, a temporary file or folder an atomic write has just made, in its
+    folder's manifest, if this process holds that folder's lock (a run's output folder):
+    a run killed before :func:`temporary_gone` leaves it to the next run's clean-up. The
+    manifest's own temporaries are not listed (their name is granfem's)."""
+    path = Path(path)
+    if os.path.realpath(path.parent) not in _HELD or _MANIFEST_TEMPORARY.match(path.name):
+        return
+    manifest = read_manifest(path.parent)
+    manifest["temporaries"].append(path.name)
+    write_manifest(path.parent, manifest)
+
+
+def temporary_gone(path) -> None:
+    """The temporary ``path`` is renamed into place or removed: no longer listed."""
+    path = Path(path)
+    if os.path.realpath(path.parent) not in _HELD or _MANIFEST_TEMPORARY.match(path.name):
+        return
+    manifest = read_manifest(path.parent)
+    if path.name in manifest["temporaries"]:
+        manifest["temporaries"].remove(path.name)
+        write_manifest(path.parent, manifest)
+
+
 def _remove_temporaries(out_dir: Path, manifest: dict) -> None:
-    """Temporaries of an interrupted write of the run's own files only."""
-    ours = set(manifest["files"]) | set(manifest["pending"]) | set(RESULT_FILES) \
-        | {MANIFEST_FILE}
+    """The temporaries the manifest lists, and the manifest's own."""
+    for name in manifest["temporaries"]:
+        path = out_dir / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            _unlink(path)
+    manifest["temporaries"] = []
     for path in out_dir.iterdir():
-        match = _TEMPORARY.match(path.name)
-        if match and match["name"] in ours and path.is_file() and not path.is_symlink():
+        if _MANIFEST_TEMPORARY.match(path.name) and path.is_file() and not path.is_symlink():
             path.unlink()
-        elif _XDMF_TEMPORARY.match(path.name) and path.is_dir() and not path.is_symlink():
-            inside = list(path.iterdir())
-            if all(p.name in ours and p.is_file() and not p.is_symlink() for p in inside):
-                shutil.rmtree(path)

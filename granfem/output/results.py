@@ -28,7 +28,10 @@ def atomic_write(path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.chmod(tmp, 0o644)  # mkstemp makes 0600; results and packings are for sharing
+    from granfem.output.folder import temporary_gone, temporary_made
+
     try:
+        temporary_made(tmp)  # in a run's output folder: listed as the run's (manifest)
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()
@@ -38,6 +41,8 @@ def atomic_write(path, text: str) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+    finally:
+        temporary_gone(tmp)
 
 
 def _plain(value):

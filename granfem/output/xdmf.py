@@ -107,14 +107,16 @@ def _write_atomic(path: Path, mesh) -> None:
     """meshio writes NAME.xdmf and NAME.h5 into a temporary folder; both are renamed in."""
     import meshio
 
-    from granfem.output.folder import claim
+    from granfem.output.folder import claim, temporary_gone, temporary_made
 
     path.parent.mkdir(parents=True, exist_ok=True)
     claim(path.parent, [path.name, path.with_suffix(".h5").name])  # the run's (manifest)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=".xdmf-"))
     try:
+        temporary_made(tmp)
         meshio.write(tmp / path.name, mesh, file_format="xdmf")
         os.replace(tmp / path.with_suffix(".h5").name, path.with_suffix(".h5"))
         os.replace(tmp / path.name, path)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        temporary_gone(tmp)
