@@ -405,6 +405,9 @@ def _inside(src, field, relative: str, out_dir: Path, vtype: str) -> None:
         if os.path.commonpath([top, target]) != top or target == top:
             raise InputError(src, field, f"a file inside the output folder {out_dir}; "
                              f"{name!r} leads to {target} (a symlink)")
+        if os.path.isfile(target) and os.stat(target).st_nlink > 1:
+            raise InputError(src, field, f"a file of the output folder alone; {name!r} has "
+                             f"other names (a hard link: writing it writes them)")
 
 
 def petsc_options(scene: dict) -> dict:

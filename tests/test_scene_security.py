@@ -147,6 +147,15 @@ def test_a_symlink_in_the_output_folder_cannot_lead_a_viewer_outside(tmp_path, p
     assert (elsewhere / "keep.txt.info").read_text() == "keep"
 
 
+def test_a_hard_link_in_the_output_folder_cannot_lead_a_viewer_outside(tmp_path):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "keep.txt").write_text("keep")
+    os.link(tmp_path / "keep.txt", tmp_path / "out" / "keep.txt")
+    err = error_of(tmp_path, "{ ksp_view = 'ascii:keep.txt' }")
+    assert "hard link" in err.expected
+    assert (tmp_path / "keep.txt").read_text() == "keep"
+
+
 def test_a_viewer_file_that_is_a_folder_is_an_input_error(tmp_path):
     (tmp_path / "out" / "r.txt").mkdir(parents=True)
     path = tmp_path / "s.toml"
