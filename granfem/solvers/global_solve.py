@@ -79,8 +79,7 @@ class InsertedOptions:
     the next solver."""
 
     def __init__(self, prefix: str, options: dict):
-        self.prefix, self.options = prefix, dict(options)
-        self.added, self.unused = [], []
+        self.prefix, self.options, self.added = prefix, dict(options), []
 
     def insert(self):
         db = PETSc.Options()
@@ -90,11 +89,13 @@ class InsertedOptions:
                 db[name] = str(value)
                 self.added.append(name)
 
+    def unused(self) -> list[str]:
+        """The options put in that no PETSc object has read (misspelled, or of a solver
+        that was never made), without the prefix."""
+        return [name[len(self.prefix):] for name in self.added if not option_used(name)]
+
     def remove(self):
-        """Take the options out; ``unused`` keeps those no PETSc object read (misspelled,
-        or of a solver that was never made)."""
         db = PETSc.Options()
-        self.unused = [name[len(self.prefix):] for name in self.added if not option_used(name)]
         for name in self.added:
             db.delValue(name)
         self.added = []
@@ -183,7 +184,7 @@ class GlobalSolver:
         ordering = {"mat_mumps_icntl_7": mumps_ordering(system.comm.Get_size())}
         self._scope = InsertedOptions(PREFIX, {**ordering, **options})
         self._scope.insert()
-        self.scene_options, self.unused_options = list(options), []
+        self.scene_options = list(options)
         self.ksp = None
         try:
             self._set_up(options)
@@ -266,7 +267,10 @@ class GlobalSolver:
             self.ksp.destroy()
         self.matrix.destroy()
         self._scope.remove()
-        self.unused_options = [k for k in self._scope.unused if k in self.scene_options]
+
+    def unused_options(self) -> list[str]:
+        """The scene's options that PETSc has not read so far (as -options_left says)."""
+        return [k for k in self._scope.unused() if k in self.scene_options]
 
 
 def remove_mean_translation(field: np.ndarray, layout) -> None:
@@ -308,7 +312,6 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
     ``timings``: ``factorisation_s`` (pinned copy, options, symbolic and numeric
     factorisation, or the preconditioner's set-up), ``solves_s`` and ``residual_s``."""
     solver = GlobalSolver(system, pin_node=pin_node, options=options)
-    solution = None
     try:
         fields, res_f, res_m, floor, its = {}, {}, {}, {}, {}
         t0 = time.perf_counter()
@@ -320,13 +323,11 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
             res_f[name], res_m[name], floor[name] = equilibrium_residual(
                 system, LOADINGS[name], fields[name])
         residual_s = time.perf_counter() - t0
-        solution = Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
-                            residual_floor=floor, floppy_modes=solver.floppy_modes,
-                            iterations=its, negative_pivots=solver.negative_pivots,
-                            timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
-                                     "residual_s": residual_s},
-                            options=solver.options)
+        return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
+                        residual_floor=floor, floppy_modes=solver.floppy_modes, iterations=its,
+                        negative_pivots=solver.negative_pivots,
+                        timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
+                                 "residual_s": residual_s},
+                        options=solver.options, unused_options=solver.unused_options())
     finally:
         solver.destroy()  # also takes the scene's options out of the database
-    solution.unused_options = solver.unused_options
-    return solution
