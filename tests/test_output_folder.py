@@ -229,3 +229,24 @@ def test_a_second_run_into_a_busy_folder_is_refused_and_the_first_keeps_its_resu
     assert len(results["records"]) == 2 * 10  # stress and energy rows of every ratio
     resolved = scenes.load(out / "scene.resolved.toml")
     assert resolved["contact"]["lever_arm"] == "radius"
+
+
+@SERIAL
+def test_a_run_refused_for_another_scenes_results_changes_nothing(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.json").write_text(json.dumps(
+        {"metadata": {"scene_fingerprint": "another"}, "records": []}))
+    folder.lock(out)  # an interrupted run of that scene left a pending field and a temporary
+    folder.claim(out, ["global_kt1_particles.h5"])
+    (out / "global_kt1_particles.h5").write_text("partial")
+    (out / ".results.json.a1b2c3d4.tmp").write_text("partial")
+    folder.temporary_made(out / ".results.json.a1b2c3d4.tmp")
+    folder.release(out)
+    before = sorted(p.name for p in out.iterdir())
+    with pytest.raises(InputError) as info:
+        folder.prepare(out, "this", [0.5], fresh=False)
+    assert "another scene's results" in info.value.expected
+    assert sorted(p.name for p in out.iterdir()) == before
+    folder.lock(out)  # the lock was released with the refusal
+    folder.release(out)

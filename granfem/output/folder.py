@@ -72,19 +72,20 @@ def prepare(out_dir: Path, fingerprint: str, ratios, fresh: bool) -> list[dict]:
 
 def _prepare_locked(out_dir: Path, fingerprint: str, ratios, fresh: bool) -> list[dict]:
     manifest = read_manifest(out_dir)
+    previous = read_previous(out_dir)
+    same = previous is None or previous.get("metadata", {}).get("scene_fingerprint") == \
+        fingerprint
+    if not same and not fresh:  # refused: nothing changed
+        raise InputError(out_dir, "output.dir", "a folder for this scene, but it holds "
+                         "another scene's results (a different packing or settings); "
+                         "choose another [output] dir, or run with --fresh to move them "
+                         "aside into previous-<time>/")
     _remove_temporaries(out_dir, manifest)
     for name in manifest["pending"]:  # fields of a write or ratio that never finished
         _unlink(out_dir / name)
     manifest["pending"] = []
-    previous = read_previous(out_dir)
     records = []
     if previous is not None:
-        same = previous.get("metadata", {}).get("scene_fingerprint") == fingerprint
-        if not same and not fresh:
-            raise InputError(out_dir, "output.dir", "a folder for this scene, but it holds "
-                             "another scene's results (a different packing or settings); "
-                             "choose another [output] dir, or run with --fresh to move them "
-                             "aside into previous-<time>/")
         if same and not fresh:
             records = previous.get("records", [])
         wanted = {ratio_label(r) for r in ratios}
