@@ -265,7 +265,8 @@ _NAME = re.compile(r"[a-z][a-z0-9_]*")
 _INNER = re.compile("^(?:" + "|".join(INNER_PREFIXES) + ")+")
 _TOKEN = re.compile(r"[A-Za-z0-9_.+\-]*")
 _FILE_PART = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9_.+\-]*")  # no hidden name, no leading '-'
-_MUMPS_ICNTL = re.compile(r"mat_mumps_icntl_(\d+)")
+# anywhere an inner solver's prefix puts it: pc_bddc_dirichlet_mat_mumps_icntl_2 too
+_MUMPS_ICNTL = re.compile(r"(?:^|_)mat_mumps_icntl_(\d+)$")
 
 
 def solver_options(src, options: dict, out_dir: Path) -> dict:
@@ -316,10 +317,10 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
 
 def _check_file_routes(src, field, option: str, value) -> None:
     """Refuse the options that name a file, a Fortran unit or an out-of-core folder."""
-    if option in FILE_OPTIONS:
+    if any(option == name or option.endswith("_" + name) for name in FILE_OPTIONS):
         raise InputError(src, field, "an option that writes no file of its own (PETSc "
                          "or the solver would write outside the output folder)")
-    icntl = _MUMPS_ICNTL.fullmatch(option)
+    icntl = _MUMPS_ICNTL.search(option)
     if not icntl or int(icntl[1]) not in MUMPS_UNITS + (MUMPS_OUT_OF_CORE,):
         return
     number = value if isinstance(value, int) and not isinstance(value, bool) else None

@@ -250,3 +250,17 @@ def test_a_run_refused_for_another_scenes_results_changes_nothing(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == before
     folder.lock(out)  # the lock was released with the refusal
     folder.release(out)
+
+
+def test_a_users_file_named_as_a_field_is_never_overwritten(shared_tmp):
+    out = shared_tmp / "out"
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        out.mkdir()
+        write_packing(out / "global_kt0.5_particles.h5", perturbed_lattice(6, 6, seed=5))
+    MPI.COMM_WORLD.Barrier()
+    mine = (out / "global_kt0.5_particles.h5").read_bytes()
+    path = write_scene(shared_tmp, SCENE.replace("xdmf = false", "xdmf = true"))
+    with pytest.raises(InputError) as info:
+        run(scenes.load(path))
+    assert info.value.field == "output.xdmf" and "global_kt0.5_particles.h5" in info.value.source
+    assert (out / "global_kt0.5_particles.h5").read_bytes() == mine

@@ -57,6 +57,9 @@ def error_of(tmp_path, options: str) -> InputError:
     ("{ mat_mumps_icntl_22 = 1 }", "out-of-core"),
     ("{ mat_mumps_icntl_22 = '1' }", "out-of-core"),
     ("{ sub_mat_mumps_icntl_22 = 2 }", "out-of-core"),
+    ("{ pc_bddc_dirichlet_mat_mumps_icntl_2 = 79 }", "fort.N"),  # BDDC's inner MUMPS
+    ("{ pc_bddc_coarse_mat_mumps_icntl_22 = 1 }", "out-of-core"),
+    ("{ pc_bddc_neumann_mat_mumps_ooc_tmpdir = 'here' }", "writes no file"),
     # options that write a file of their own choosing, whatever the value
     ("{ mat_mumps_ooc_tmpdir = 'here' }", "writes no file"),
     ("{ mat_factor_dump_on_error = true }", "writes no file"),

@@ -205,8 +205,17 @@ def write_manifest(out_dir: Path, manifest: dict) -> None:
 
 def claim(out_dir: Path, names) -> None:
     """List ``names`` (files of ``out_dir`` about to be written) as the run's, pending until
-    :func:`commit`: a run that stops before then leaves them to be deleted by the next."""
+    :func:`commit`: a run that stops before then leaves them to be deleted by the next. A
+    name that is a file no run of this folder wrote (a user's) is an InputError: it is
+    never overwritten."""
     manifest = read_manifest(out_dir)
+    for name in names:
+        path = Path(out_dir) / name
+        if (path.exists() or path.is_symlink()) and name not in manifest["files"] \
+                and name not in manifest["pending"]:
+            raise InputError(path, "output.xdmf", "a file name free for this run's fields, "
+                             "but a file that no granfem run here wrote has it; move it "
+                             "away or choose another [output] dir")
     new = [n for n in names if n not in manifest["pending"]]
     if new:
         manifest["pending"] += new
