@@ -30,7 +30,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from granfem.errors import SolverError, collective
+from granfem.errors import SolverError, agreed_or_abort, collective
 from granfem.model.element import contact_forces
 from granfem.model.equilibrium import residual_parts, section4_residual
 from granfem.model.loadings import LOADINGS
@@ -66,6 +66,7 @@ class Solution:
     negative_pivots: int | None = None  # MUMPS INFOG(12) of LDL^T: > 0, not positive (prestress)
     timings: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
+    unused_options: list = field(default_factory=list)  # scene options PETSc never read
 
 
 class InsertedOptions:
@@ -88,11 +89,29 @@ class InsertedOptions:
                 db[name] = str(value)
                 self.added.append(name)
 
+    def unused(self) -> list[str]:
+        """The options put in that no PETSc object has read (misspelled, or of a solver
+        that was never made), without the prefix."""
+        return [name[len(self.prefix):] for name in self.added if not option_used(name)]
+
     def remove(self):
         db = PETSc.Options()
         for name in self.added:
             db.delValue(name)
         self.added = []
+
+
+def option_used(name: str) -> bool:
+    """Whether a PETSc object read option ``name`` (``PetscOptionsUsed``, what
+    ``-options_left`` reports; petsc4py does not expose it)."""
+    import ctypes
+
+    used = ctypes.c_int(0)
+    function = ctypes.CDLL(PETSc.__file__).PetscOptionsUsed
+    function.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.POINTER(ctypes.c_int)]
+    if function(None, name.encode(), ctypes.byref(used)) != 0:
+        return True  # cannot tell: say nothing
+    return bool(used.value)
 
 
 def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
@@ -127,6 +146,20 @@ def petsc_message(exc: PETSc.Error) -> str:
     return lines[-1] if lines else f"PETSc error code {exc.ierr}"
 
 
+def petsc_agreed(comm, what, call, *args):
+    """``call(*args)``, a collective PETSc call that may fail on some ranks only (a viewer's
+    file is opened on rank 0 alone): a PETSc error becomes a SolverError ``what()``: its
+    message, on every rank together, or the job ends if the other ranks stay stuck in the
+    call (granfem.errors.agreed_or_abort). Never a hang."""
+    def attempt():
+        try:
+            return call(*args)
+        except PETSc.Error as exc:
+            raise SolverError(f"{what()}: {petsc_message(exc)}") from None
+
+    return agreed_or_abort(comm, attempt)
+
+
 class GlobalSolver:
     """Pinned copy of the global matrix, one KSP, solves for any affine loading."""
 
@@ -151,6 +184,7 @@ class GlobalSolver:
         ordering = {"mat_mumps_icntl_7": mumps_ordering(system.comm.Get_size())}
         self._scope = InsertedOptions(PREFIX, {**ordering, **options})
         self._scope.insert()
+        self.scene_options = list(options)
         self.ksp = None
         try:
             self._set_up(options)
@@ -182,12 +216,10 @@ class GlobalSolver:
         self.ksp = PETSc.KSP().create(comm=self.system.comm)
         self.ksp.setOptionsPrefix(PREFIX)
         self.ksp.setOperators(self.matrix)
-        try:
-            self.options = apply_options(self.ksp, options)
-        except PETSc.Error as exc:
-            scene = f", scene options {options}" if options else ""
-            raise collective(SolverError(f"global solver (options prefix -{PREFIX}{scene}): "
-                                         f"{petsc_message(exc)}")) from None
+        scene = f", scene options {options}" if options else ""
+        self.options = petsc_agreed(self.system.comm, lambda: f"global solver (options "
+                                    f"prefix -{PREFIX}{scene})", apply_options, self.ksp,
+                                    options)
         self.ksp.setErrorIfNotConverged(False)
         pc = self.ksp.getPC()
         self.mumps = pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
@@ -196,12 +228,9 @@ class GlobalSolver:
             factor = pc.getFactorMatrix()
             factor.setMumpsIcntl(24, 1)  # null-pivot detection: flags a mechanism
             factor.setMumpsIcntl(14, self.workspace_percent)  # command line still wins
-        try:
-            with blas_threads(self.blas_threads):
-                self.ksp.setUp()
-        except PETSc.Error as exc:
-            raise collective(SolverError(f"setting up the global solver {self.options}: "
-                                         f"{petsc_message(exc)}")) from None
+        with blas_threads(self.blas_threads):
+            petsc_agreed(self.system.comm, lambda: f"setting up the global solver "
+                         f"{self.options}", self.ksp.setUp)
 
     def infog(self, i: int) -> int:
         """MUMPS's global information INFOG(i) of the factorisation."""
@@ -215,7 +244,8 @@ class GlobalSolver:
         b.assemble()
         x = b.duplicate()
         with blas_threads(self.blas_threads):
-            self.ksp.solve(b, x)
+            petsc_agreed(self.system.comm, lambda: f"global solve {self.options}",
+                         self.ksp.solve, b, x)
         b.destroy()
         reason = self.ksp.getConvergedReason()
         if reason <= 0:
@@ -237,6 +267,10 @@ class GlobalSolver:
             self.ksp.destroy()
         self.matrix.destroy()
         self._scope.remove()
+
+    def unused_options(self) -> list[str]:
+        """The scene's options that PETSc has not read so far (as -options_left says)."""
+        return [k for k in self._scope.unused() if k in self.scene_options]
 
 
 def remove_mean_translation(field: np.ndarray, layout) -> None:
@@ -294,6 +328,6 @@ def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int =
                         negative_pivots=solver.negative_pivots,
                         timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
                                  "residual_s": residual_s},
-                        options=solver.options)
+                        options=solver.options, unused_options=solver.unused_options())
     finally:
         solver.destroy()  # also takes the scene's options out of the database
