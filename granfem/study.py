@@ -216,11 +216,21 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
             log.warn(message)
         introduce(log, network, scene)
     ratios = scene["contact"]["kt_over_kn"]
-    key_columns, columns = registry.key_columns(), registry.columns()
+    key_columns = registry.key_columns()
     wanted = wanted_keys(scene)
-    with phases("output"):
+    with phases("output"):  # rank 0 takes the folder's lock here, for the run's life
         records = agreed(comm, folder.prepare, out_dir, accepted,
                          lambda r: record_key(r, key_columns) in wanted, fresh, root=0)
+    try:
+        return _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases)
+    finally:
+        folder.release(out_dir)
+
+
+def _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases):
+    out_dir = Path(scene["output"]["dir"])
+    key_columns, columns = registry.key_columns(), registry.columns()
+    with phases("output"):
         agreed(comm, atomic_write, out_dir / "scene.resolved.toml", scenes.to_toml(scene),
                root=0)
     done = {record_key(r, key_columns) for r in records}
@@ -247,6 +257,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
             done |= {record_key(r, key_columns) for r in new}
             records.sort(key=lambda r: tuple(str(x) for x in record_key(r, key_columns)))
             meta = metadata(scene, network, comm, log, key, phases)
+            agreed(comm, folder.commit, out_dir, ratio, root=0)  # its fields, then its rows
             agreed(comm, write_results, out_dir, records, meta, columns, root=0)
     with phases("output"):  # a results.csv deleted by hand is made again from the records
         agreed(comm, _rebuild_csv, out_dir, records, columns, root=0)
