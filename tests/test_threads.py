@@ -78,8 +78,11 @@ def test_a_users_threading_layer_wins():
 def test_threaded_dem_finishes_beside_a_busy_process():
     """The threaded DEM (2 threads) with a Python loop busy on one core beside it ends within
     the timeout (over 100x its quiet time) and runs the chosen layer; nothing is timed."""
-    busy = subprocess.Popen(["timeout", str(2 * TIMEOUT_S), sys.executable, "-c",
-                             "while True: pass"])
+    # the competitor bounds itself (no `timeout` wrapper: killing the wrapper would leave
+    # the loop running), and is killed as soon as the DEM is done
+    busy = subprocess.Popen([sys.executable, "-c", "import time\n"
+                             f"end = time.monotonic() + {2 * TIMEOUT_S}\n"
+                             "while time.monotonic() < end: pass"])
     try:
         meta = run_dem(clean_env(), steps=300)
         assert busy.poll() is None  # the competitor ran throughout
