@@ -54,18 +54,22 @@ class ContactEnergy:
         self.n = network.n_nodes
 
     def __call__(self, z, s, a):
-        u, w = z[:2 * self.n].reshape(-1, 2), z[2 * self.n:]
-        l = self.l0 + s * self.l0 @ a.T + u[self.q] - u[self.p]
-        r = np.linalg.norm(l, axis=1)
-        energy = 0.5 * self.kn * np.sum((self.rest - r) ** 2)
+        """E at fluctuations z (..., 3N) and strains s (...): batched over the leading axes
+        (one evaluation per row; the finite differences below ask for tens of thousands)."""
+        z, s = np.asarray(z, dtype=float), np.asarray(s, dtype=float)
+        u = z[..., :2 * self.n].reshape(*z.shape[:-1], self.n, 2)
+        w = z[..., 2 * self.n:]
+        l = self.l0 + s[..., None, None] * (self.l0 @ a.T) + u[..., self.q, :] - u[..., self.p, :]
+        r = np.linalg.norm(l, axis=-1)
+        energy = 0.5 * self.kn * np.sum((self.rest - r) ** 2, axis=-1)
         if self.kt > 0:
             l0n = np.linalg.norm(self.l0, axis=1)
-            cross = self.l0[:, 0] * l[:, 1] - self.l0[:, 1] * l[:, 0]
-            turn = np.arctan2(cross, np.einsum("mi,mi->m", self.l0, l))
-            theta = s * 0.5 * (a[1, 0] - a[0, 1]) + w
-            xi = (self.ft / self.kt + l0n * turn - self.arm[:, 0] * theta[self.p]
-                  - self.arm[:, 1] * theta[self.q])
-            energy += 0.5 * self.kt * np.sum(xi**2)
+            cross = self.l0[:, 0] * l[..., 1] - self.l0[:, 1] * l[..., 0]
+            turn = np.arctan2(cross, np.einsum("mi,...mi->...m", self.l0, l))
+            theta = s[..., None] * 0.5 * (a[1, 0] - a[0, 1]) + w
+            xi = (self.ft / self.kt + l0n * turn - self.arm[:, 0] * theta[..., self.p]
+                  - self.arm[:, 1] * theta[..., self.q])
+            energy = energy + 0.5 * self.kt * np.sum(xi**2, axis=-1)
         return energy
 
 
@@ -76,25 +80,24 @@ def relaxed_second_derivative(energy: ContactEnergy, a, rotations, h=1e-4):
     null modes of E)."""
     nz = 3 * energy.n if rotations else 2 * energy.n
     size = nz + 1
-    z0 = np.zeros(3 * energy.n)
     keep = np.arange(nz)  # without rotations the omega entries are not variables
 
-    def e(vec):
-        z = z0.copy()
-        z[keep] = vec[:nz]
-        return energy(z, vec[nz], a)
+    def e(points):
+        """E at each row of ``points`` (k, size): fluctuations, then the strain."""
+        z = np.zeros((len(points), 3 * energy.n))
+        z[:, keep] = points[:, :nz]
+        return energy(z, points[:, nz], a)
 
-    x0 = np.zeros(size)
-    f0 = e(x0)
+    f0 = e(np.zeros((1, size)))[0]
     step = np.eye(size) * h
-    single = np.array([e(x0 + step[i]) + e(x0 - step[i]) for i in range(size)])
-    hess = np.empty((size, size))
-    for i in range(size):
-        hess[i, i] = (single[i] - 2 * f0) / h**2
-        for j in range(i):
-            pair = (e(x0 + step[i] + step[j]) - e(x0 + step[i] - step[j])
-                    - e(x0 - step[i] + step[j]) + e(x0 - step[i] - step[j])) / (4 * h**2)
-            hess[i, j] = hess[j, i] = pair
+    single = e(step) + e(-step)
+    hess = np.diag((single - 2 * f0) / h**2)
+    i, j = np.tril_indices(size, -1)
+    pair = np.empty(len(i))
+    for chunk in np.array_split(np.arange(len(i)), max(1, len(i) // 2000)):
+        si, sj = step[i[chunk]], step[j[chunk]]
+        pair[chunk] = (e(si + sj) - e(si - sj) - e(-si + sj) + e(-si - sj)) / (4 * h**2)
+    hess[i, j] = hess[j, i] = pair
     hzz, hzs, hss = hess[:nz, :nz], hess[:nz, nz], hess[nz, nz]
     z = np.linalg.lstsq(hzz, hzs, rcond=1e-12)[0]
     return hss - hzs @ z
