@@ -37,7 +37,7 @@ if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
     # --no-deps on granfem keeps pip away from Debian's numpy/petsc4py (a numpy 2
     # would break petsc4py's ABI); the pure-Python extras come from PyPI.
     "$venv/bin/pip" install -q --disable-pip-version-check \
-        "meshio==5.3.5" "h5py>=3.8" "pytest>=7" "numba==0.68.1" "ruff==0.17.7" \
+        "meshio==5.3.5" "h5py>=3.8" "pytest>=7" "pytest-xdist==3.9.0" "numba==0.68.1" "ruff==0.17.7" \
         "numpy==$("$venv/bin/python" -c 'import numpy; print(numpy.__version__)')"
     # ruff into the venv itself, even where a user-wide copy exists (CI has none)
     [ -x "$venv/bin/ruff" ] || "$venv/bin/pip" install -q --disable-pip-version-check \

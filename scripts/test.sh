@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The lint (ruff) and the whole test suite, on one rank and then on two (mpiexec -n 2).
 # Installs what is missing first (scripts/install.sh). Extra arguments go to pytest
-# (e.g. -m paper).
+# (e.g. -m paper). The one-rank pass spreads the test files over one process per core
+# (pytest-xdist); the two-rank pass skips the tests marked serial (tests/conftest.py).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/install.sh"
@@ -13,8 +14,9 @@ py="$here/.venv/bin/python"
 echo "== ruff check ."
 "$here/.venv/bin/ruff" check .
 
-echo "== pytest, 1 rank"
-"$py" -m pytest -q -p no:cacheprovider --basetemp=/tmp/granfem-pytest-serial "$@"
+echo "== pytest, 1 rank ($(nproc) processes, one test file each at a time)"
+"$py" -m pytest -q -p no:cacheprovider -n "$(nproc)" --dist loadfile \
+    --basetemp=/tmp/granfem-pytest-serial "$@"
 
 echo "== pytest, 2 ranks (mpiexec -n 2; rank 1's output shown only if it fails)"
 log=$(mktemp /tmp/granfem-pytest-rank1.XXXXXX)
