@@ -81,13 +81,21 @@ def pivot_warning(label, negative_pivots: int, prestressed: bool) -> str:
 
 def solve(study) -> Exact:
     """The exact response at the study's ratio, with its diagnostics (warned of)."""
+    from granfem.errors import agreed
+    from granfem.scene import petsc_options
     from granfem.solvers.global_solve import solve_global
 
     an, log, label, kn = study.analysis, study.log, study.label, study.kn
     system = study.system
     study.matrix()
+    options = agreed(study.comm, petsc_options, study.scene, root=0)  # viewer files ready
     solution = solve_global(system, loadings=study.loadings, pin_node=study.pinned,
-                            options=study.scene["solver"]["options"])
+                            options=options)
+    if solution.unused_options:  # as -options_left says: misspelled, or never reached
+        message = (f"scene [solver] options never used by PETSc: "
+                   f"{', '.join(solution.unused_options)}")
+        if message not in log.warnings:
+            log.warn(message)
     study.phases.add("factorisation", solution.timings["factorisation_s"])
     study.phases.add("solves", solution.timings["solves_s"] + solution.timings["residual_s"])
     t0 = time.perf_counter()
