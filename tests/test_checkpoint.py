@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from granfem.errors import InputError
 from granfem.packing.checkpoint import load_checkpoint, save_checkpoint
@@ -15,7 +14,8 @@ from granfem.packing.generate import default_checkpoint, main
 from granfem.packing.params import params_digest, resolve_params
 from granfem.packing.protocol import generate, make_dem
 
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="writes its own files")
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 A = resolve_params({"n": 30, "seed": 1})
 B = resolve_params({"n": 30, "seed": 2})
 
@@ -27,7 +27,6 @@ def checkpoint_of(path, params):
     return path
 
 
-@SERIAL
 def test_a_checkpoint_of_other_parameters_is_refused_and_kept(tmp_path):
     path = checkpoint_of(tmp_path / "a.ckpt.npz", A)
     before = path.read_bytes()
@@ -38,7 +37,6 @@ def test_a_checkpoint_of_other_parameters_is_refused_and_kept(tmp_path):
     assert path.read_bytes() == before  # neither overwritten nor deleted
 
 
-@SERIAL
 def test_a_checkpoint_of_the_same_parameters_is_loaded(tmp_path):
     path = checkpoint_of(tmp_path / "a.ckpt.npz", A)
     meta, snaps = load_checkpoint(path, A)
@@ -46,7 +44,6 @@ def test_a_checkpoint_of_the_same_parameters_is_loaded(tmp_path):
     np.testing.assert_array_equal(snaps["dem"]["x"], make_dem(A, *initial_gas(A)).x)
 
 
-@SERIAL
 def test_a_checkpoint_without_digest_is_judged_by_its_parameters(tmp_path):
     """Checkpoints written before the digest: the stored parameters decide."""
     path = checkpoint_of(tmp_path / "a.ckpt.npz", A)
@@ -68,7 +65,6 @@ def test_the_default_checkpoint_is_named_by_the_parameters(tmp_path):
     assert default_checkpoint(out, A).parent == tmp_path
 
 
-@SERIAL
 def test_the_command_line_refuses_another_runs_checkpoint_before_the_work(tmp_path, capsys):
     path = checkpoint_of(tmp_path / "c.npz", A)
     before = path.read_bytes()

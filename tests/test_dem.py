@@ -10,6 +10,8 @@ from granfem.packing.gas import initial_gas
 from granfem.packing.neighbours import neighbour_pairs
 from granfem.packing.params import resolve_params
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 
 def gas(n=200, eta0=0.6, seed=3):
     p = resolve_params({"n": n, "eta0": eta0, "seed": seed})

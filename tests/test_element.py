@@ -13,6 +13,8 @@ from granfem.model.element import (
     spring_stiffness,
 )
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 EPS = 100 * np.finfo(float).eps
 
 

@@ -1,8 +1,11 @@
 """Section 4's residual measure (granfem.model.equilibrium), by hand."""
 
 import numpy as np
+import pytest
 
 from granfem.model.equilibrium import residual, residual_parts, section4_residual
+
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
 
 
 def test_residual_by_hand():

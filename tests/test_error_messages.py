@@ -5,7 +5,6 @@ import subprocess
 import sys
 
 import pytest
-from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import MESSAGE_LIMIT, InputError, SolverError
@@ -41,7 +40,7 @@ def test_every_granfem_error_is_cut():
     assert str(short) == "s.toml: field 'contact.kn': > 0, got -1.0"
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own process")
+@pytest.mark.serial
 def test_the_command_line_prints_one_short_line(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(f"[packing]\nfile = 'p.h5'\n[contact]\nlever_arm = '{'b' * HUGE}'\n")

@@ -25,7 +25,6 @@ from granfem.packing.lattice import perturbed_lattice
 from granfem.packing.readers import read_lammps_dump
 
 ROOT = Path(__file__).resolve().parents[1]
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own processes")
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
            "OMPI_MCA_rmaps_base_oversubscribe": "1",
            "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
@@ -260,7 +259,7 @@ def error_lines(text: str) -> list[str]:
             and not line.startswith("[generate")]
 
 
-@SERIAL
+@pytest.mark.serial
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_one_line_error_and_status_1(tmp_path, case):
     args, words = CASES[case](tmp_path)
@@ -277,7 +276,7 @@ def test_one_line_error_and_status_1(tmp_path, case):
         assert word in lines[0], lines[0]
 
 
-@SERIAL
+@pytest.mark.serial
 def test_generate_checks_its_output_before_the_work(tmp_path):
     """-o a folder is refused before a DEM step is taken (no progress line at all)."""
     args, _ = case_generate_output_is_a_folder(tmp_path)
@@ -295,7 +294,7 @@ def two_ranks(directory, text):
                           text=True, timeout=300)
 
 
-@SERIAL
+@pytest.mark.serial
 @pytest.mark.parametrize("case", ["no_static_state", "huge_tile"])
 def test_two_ranks_agree_on_the_error(tmp_path, case):
     """Under mpiexec -n 2 (a timeout fails a hang): a generation without a static state, and
@@ -366,7 +365,7 @@ def test_lammps_float_atom_ids_are_refused(tmp_path):
     assert info.value.field == "id" and "3.5" in info.value.expected
 
 
-@SERIAL
+@pytest.mark.serial
 def test_the_log_names_the_generated_packings_cache_file(tmp_path, capsys):
     """A generated packing is written outside the output folder (packing.cache_dir): the log
     says where. The cache is filled beforehand (a lattice under the cache's name), so that

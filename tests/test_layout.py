@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 PACKAGE = Path(__file__).resolve().parents[1] / "granfem"
 # petsc4py is imported only where matrices, index sets, KSPs and the options database live,
 # and where PETSc is initialised from the command line

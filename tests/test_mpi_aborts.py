@@ -12,11 +12,9 @@ from pathlib import Path
 
 import pytest
 from helpers import write_scene
-from mpi4py import MPI
 
 ROOT = Path(__file__).resolve().parents[1]
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own processes")
-pytestmark = SERIAL
+pytestmark = pytest.mark.serial
 
 SCENE = """
 [packing]

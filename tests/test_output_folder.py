@@ -20,7 +20,6 @@ from granfem.packing.lattice import perturbed_lattice
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own processes")
 
 SCENE = """
 [packing]
@@ -144,7 +143,7 @@ time.sleep(60)
 """
 
 
-@SERIAL
+@pytest.mark.serial
 def test_a_locked_folder_is_refused_before_anything_is_deleted(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -201,7 +200,7 @@ dir = "out"
 """
 
 
-@SERIAL
+@pytest.mark.serial
 def test_a_second_run_into_a_busy_folder_is_refused_and_the_first_keeps_its_results(tmp_path):
     """Two scenes that differ only in lever_arm, the second started (on 2 ranks) while the
     first runs: the second ends at once with one line naming the folder and the first's
@@ -232,7 +231,7 @@ def test_a_second_run_into_a_busy_folder_is_refused_and_the_first_keeps_its_resu
     assert resolved["contact"]["lever_arm"] == "radius"
 
 
-@SERIAL
+@pytest.mark.serial
 def test_a_run_refused_for_another_scenes_results_changes_nothing(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

@@ -7,6 +7,8 @@ from granfem.errors import InputError
 from granfem.packing.io import Packing, read_packing, write_packing
 from granfem.packing.lattice import triangular_lattice
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 
 def arrays(**change):
     """A valid 3-disk packing as a dict of arrays, with ``change`` applied."""

@@ -25,7 +25,6 @@ from granfem.solvers.system import ContactLaw, GlobalSystem
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own processes")
 
 SCENE = """
 [packing]
@@ -278,7 +277,7 @@ def mpiexec(*args, cwd, timeout=120):
                           cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-@SERIAL
+@pytest.mark.serial
 @pytest.mark.parametrize("case, expected", [
     ("output_through_a_file", "output.dir"),
     ("bad_scene", "contact.kn"),

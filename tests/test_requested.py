@@ -129,7 +129,7 @@ def test_switches_do_not_change_the_moduli(shared_tmp):
     assert np.isfinite(glob["anisotropy"]) and np.asarray(glob["tensor"]).shape == (3, 3)
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_phases_account_for_the_whole_process(tmp_path):
     """results.json times the run from its process's start; the phases cover >= 95 % of it."""
     path = tmp_path / "s.toml"
@@ -158,7 +158,7 @@ dir = "out"
     assert glob["wall_s"] >= glob["timings"]["assembly_s"] + glob["timings"]["factorisation_s"]
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_a_global_only_run_loads_no_numba_meshio_or_matplotlib(tmp_path):
     """Imports follow the scene: numba (sub-assembly kernels, DEM), meshio (XDMF) and
     matplotlib (plots) stay unloaded when the scene needs none of them."""

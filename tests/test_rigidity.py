@@ -16,6 +16,8 @@ from granfem.packing.io import Packing, read_packing
 from granfem.packing.lattice import perturbed_lattice
 from granfem.solvers.system import ContactLaw, GlobalSystem
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 ROOT = Path(__file__).resolve().parents[1]
 NULL = 1e-12  # eigenvalue / largest row sum counted as zero (the zeros here are ~1e-16)
 GAP = 1e-9    # ... and nothing between NULL and GAP (the count is not a threshold's guess)

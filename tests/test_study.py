@@ -135,7 +135,7 @@ def run_cli(*args, cwd=ROOT):
                           capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_cli_help_documents_scene_and_petsc_options():
     out = run_cli("--help")
     assert out.returncode == 0
@@ -143,7 +143,7 @@ def test_cli_help_documents_scene_and_petsc_options():
         assert words in out.stdout
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_cli_errors_exit_non_zero_without_traceback(tmp_path):
     bad = write_scene(tmp_path, BASIC.replace("kn = 2.0", "kn = -2.0"))
     out = run_cli(str(bad))
@@ -154,7 +154,7 @@ def test_cli_errors_exit_non_zero_without_traceback(tmp_path):
     assert out.returncode != 0 and "absent.h5" in out.stderr and "Traceback" not in out.stderr
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_cli_runs_a_scene_with_petsc_options(tmp_path):
     scene = write_scene(tmp_path, BASIC)
     out = run_cli(str(scene), "-granfem_global_ksp_type", "cg", "-granfem_global_pc_type", "gamg",

@@ -23,6 +23,7 @@ from granfem.packing.dem import DEM
 from granfem.packing.gas import initial_gas
 from granfem.packing.params import resolve_params
 from granfem.solvers.threads import threading_metadata
+
 steps = int(sys.argv[1])
 x, r, box = initial_gas(resolve_params({"n": 1000, "eta0": 0.7, "seed": 3}))
 dem = DEM(x, r, box, kt=0.5, mu=0.3, threads=2)
@@ -62,6 +63,7 @@ def test_tbb_is_installed_so_that_the_suite_meets_it():
     assert tbb_available(clean_env()), "numba cannot load TBB: run scripts/install.sh"
 
 
+@pytest.mark.serial
 def test_numba_runs_the_chosen_layer_although_tbb_is_available():
     """numba's default would take TBB (installed: the test above); granfem asks for its own."""
     meta = run_dem(clean_env())
@@ -69,12 +71,14 @@ def test_numba_runs_the_chosen_layer_although_tbb_is_available():
     assert meta["numba_threading_layer_requested"] == NUMBA_LAYER
 
 
+@pytest.mark.serial
 def test_a_users_threading_layer_wins():
     other = "omp" if NUMBA_LAYER != "omp" else "workqueue"
     meta = run_dem(clean_env(NUMBA_THREADING_LAYER=other))
     assert meta["numba_threading_layer"] == other
 
 
+@pytest.mark.serial
 def test_threaded_dem_finishes_beside_a_busy_process():
     """The threaded DEM (2 threads) with a Python loop busy on one core beside it ends within
     the timeout (over 100x its quiet time) and runs the chosen layer; nothing is timed."""
@@ -93,6 +97,7 @@ def test_threaded_dem_finishes_beside_a_busy_process():
     assert meta["numba_threads"] == min(2, meta["numba_max_threads"])
 
 
+@pytest.mark.serial
 def test_ranks_times_threads_stay_within_the_cores():
     """Under a launcher that started 2 ranks on the node, numba's threads and OpenBLAS's are
     held to cores // 2 each (the DEM still cuts its work into 2 blocks)."""
@@ -105,6 +110,7 @@ def test_ranks_times_threads_stay_within_the_cores():
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 cores to tell the counts")
+@pytest.mark.serial
 def test_the_users_thread_counts_win_over_the_limit():
     meta = run_dem(clean_env(OMPI_COMM_WORLD_LOCAL_SIZE="2", NUMBA_NUM_THREADS="2",
                              OPENBLAS_NUM_THREADS="2"))
