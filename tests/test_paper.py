@@ -187,6 +187,7 @@ def test_fig4_rebuilds_the_records_worst_patch(quick):
     assert 1e3 < g353["worst_patch"]["condition"] < 1e4
 
 
+@pytest.mark.serial
 def test_fig3_bins_hold_the_count():
     """Fig. 3's bins: the paper's 1 degree where it holds BIN_COUNT directions (50,000
     disks), wider at 2,000 disks; merging bins keeps E(theta) a density."""
@@ -205,6 +206,7 @@ def test_fig3_bins_hold_the_count():
     np.testing.assert_allclose(merged_theta[0], width / 2 * np.pi / 180, rtol=1e-12)
 
 
+@pytest.mark.serial
 def test_predictions_below_the_exact_value_are_listed():
     """Fig. 7's hollow points and tables.md's list: every stress-based prediction below the
     exact value, none above it."""
