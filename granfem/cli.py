@@ -1,7 +1,8 @@
 """Command line: ``python -m granfem [SCENE.toml] [--fresh] [-granfem_global_... PETSc options]``.
 
 PETSc options (any argument starting with a single '-' and not known here) go to
-petsc4py.init before PETSc is imported, so they override the scene's and the defaults."""
+petsc4py.init when the global solve first loads PETSc (granfem.solvers.petsc; a run without
+it never starts PETSc), so they override the scene's and the defaults."""
 
 from __future__ import annotations
 
@@ -78,9 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     # docs/benchmarks.md). Off unless the user's environment says otherwise.
     os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     with phases("imports"):
-        import petsc4py
+        from granfem.solvers import petsc_command_line
 
-        petsc4py.init([sys.argv[0]] + petsc_args)
+        petsc_command_line([sys.argv[0]] + petsc_args)  # PETSc starts with the global solve
         from mpi4py import MPI
 
         from granfem import scene as scenes

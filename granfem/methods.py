@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
+from granfem.errors import SolverError, collective
 from granfem.model.element import contact_forces
-from granfem.model.loadings import LOADINGS, loadings_for
 from granfem.moduli import Moduli, evaluate, uniform_strain_isotropic
 
 ZERO_MODULUS = 1e-12  # |M| below this fraction of the mean-field value is a mechanism's zero
@@ -83,7 +83,8 @@ def relative_errors(m: Moduli, exact: Moduli | None) -> dict:
 def residual_status(solution, tol, log, ratio) -> dict:
     """Each loading's equilibrium residual against the tolerance and its round-off floor
     (granfem.solvers.global_solve.equilibrium_residual): ``ok``, ``round-off limited``
-    (within 10x the floor, warned of) or ``above tolerance`` (warned of)."""
+    (within 10x the floor, warned of); above both, the field is not an equilibrium and the
+    run fails (SolverError: no row is written for it)."""
     status = {}
     for name in solution.fields:
         floor = solution.residual_floor[name]
@@ -96,9 +97,10 @@ def residual_status(solution, tol, log, ratio) -> dict:
                      f"{tol:g}, at the double-precision floor {floor:.2e}: the contact terms "
                      f"that cancel in a resultant are far larger than the forces")
         else:
-            state = "above tolerance"
-            log.warn(f"kt/kn = {ratio:g}, loading {name}: equilibrium residual {worst:.2e} > "
-                     f"{tol:g} (round-off floor {floor:.2e}); check the solver options")
+            raise collective(SolverError(
+                f"kt/kn = {ratio:g}, loading {name}: the global solve's equilibrium residual "
+                f"(Section 4) {worst:.2e} > analysis.residual_tol = {tol:g} (round-off floor "
+                f"{floor:.2e}): the field is not an equilibrium; check the solver options"))
         status[name] = {"state": state, "residual_force": solution.residual_force[name],
                         "residual_moment": solution.residual_moment[name], "floor": floor}
     return status
@@ -110,13 +112,13 @@ class RatioStudy:
     kernels_loaded = False  # the native kernels are loaded once per process
 
     def __init__(self, scene, network, ratio, pinned, comm, log, out_dir, phases):
-        from granfem.solvers.system import ContactLaw  # the PETSc boundary, loaded on use
+        from granfem.solvers.assembly import ContactLaw
 
         self.scene, self.network, self.ratio, self.pinned = scene, network, ratio, pinned
         self.comm, self.log, self.out_dir, self.phases = comm, log, out_dir, phases
         an = scene["analysis"]
         self.methods, self.kn = an["methods"], scene["contact"]["kn"]
-        self.loadings = loadings_for(an["quantities"])
+        self.loadings = network.dim.loadings_for(an["quantities"])
         self.law = ContactLaw(kn=self.kn, kt=ratio * self.kn,
                               lever_arm=scene["contact"]["lever_arm"],
                               prestress=scene["contact"]["prestress"])
@@ -127,13 +129,17 @@ class RatioStudy:
     # -- shared set-up -------------------------------------------------------------------
     @property
     def system(self):
-        """The distributed system (kinematics of the contacts), built on first use."""
+        """The distributed system (kinematics of the contacts), built on first use: the
+        assembly (no PETSc), or its PETSc adapter where the global solve runs."""
         if self._system is None:
-            from granfem.solvers.system import GlobalSystem
+            if "global" in self.methods or self.scene["analysis"]["compare_exact"]:
+                from granfem.solvers.petsc import GlobalSystem as System  # the PETSc boundary
+            else:
+                from granfem.solvers.assembly import Assembly as System
 
             t0 = time.perf_counter()
             with self.phases("system"):
-                self._system = GlobalSystem(self.network, self.law, self.comm)
+                self._system = System(self.network, self.law, self.comm)
             self.system_s = time.perf_counter() - t0
         return self._system
 
@@ -162,7 +168,8 @@ class RatioStudy:
         with self.phases("output"):
             system = self.system
             forces = {k: contact_forces(system.springs,
-                                        system.relative_displacement(LOADINGS[k], f))
+                                        system.relative_displacement(
+                                            self.network.dim.loadings[k], f))
                       for k, f in fields.items()}
             write_fields(self.out_dir / f"{name}_kt{self.ratio:g}.xdmf", system, fields, forces,
                          point_data)
@@ -214,12 +221,13 @@ class RatioStudy:
         assembly_s = self.assembled()
         system = self.system
         solution = solve_global(system, loadings=self.loadings, pin_node=self.pinned,
-                                options=self.scene["solver"]["options"])
+                                options=self.scene["solver"]["options"],
+                                residual_tol=self.scene["analysis"]["residual_tol"])
         self.phases.add("factorisation", solution.timings["factorisation_s"])
         self.phases.add("solves", solution.timings["solves_s"] + solution.timings["residual_s"])
         response, moduli_s = self._evaluate(solution.fields)
         self.exact = solution.fields
-        maxwell = self.network.maxwell_floppy_modes(system.layout.d)
+        maxwell = self.network.maxwell_floppy_modes(self.law.rotations)
         # the exact generic count (granfem.model.rigidity, numba): where a mechanism shows
         # (null pivots, or Maxwell's count > 0) or analysis.diagnostics asks for it
         exact_floppy = None

@@ -21,7 +21,6 @@ import granfem
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy
-from granfem.model.loadings import loadings_for
 from granfem.model.network import network_of
 from granfem.output import folder
 from granfem.output.results import atomic_write, record_key, write_results
@@ -115,15 +114,16 @@ def fingerprint(scene: dict, packing) -> str:
     return scenes.fingerprint(scene, content=digest.hexdigest()[:16])
 
 
-def modelled(scene: dict) -> dict:
-    """What this scene models and what it skips, and why (for the log and results.json)."""
+def modelled(scene: dict, dim) -> dict:
+    """What this scene models and what it skips, and why (for the log and results.json);
+    ``dim`` the network's dimension (granfem.model.dimension)."""
     an = scene["analysis"]
     methods = an["methods"]
     exact = "global" in methods or an["compare_exact"]
     sub = "subassembly" in methods
     return {
         "methods": list(methods),
-        "loadings": list(loadings_for(an["quantities"])),
+        "loadings": list(dim.loadings_for(an["quantities"])),
         "global_solve": ("run: requested" if "global" in methods else
                          "run for compare_exact (no global rows)" if exact else
                          "skipped: neither requested nor compare_exact"),
@@ -142,10 +142,10 @@ def metadata(scene, network, comm, log, key, phases) -> dict:
     for name in ("scipy", "meshio", "h5py", "numba"):  # those this run loaded
         module = sys.modules.get(name)
         versions[name] = getattr(module, "__version__", None) if module else "not loaded"
-    from granfem.solvers.global_solve import petsc_metadata  # the PETSc boundary
+    from granfem.solvers import backend_metadata  # PETSc's, if the global solve loaded it
 
-    return {**versions, **petsc_metadata(), "ranks": comm.Get_size(),
-            "scene_fingerprint": key, "modelled": modelled(scene),
+    return {**versions, **backend_metadata(), "ranks": comm.Get_size(),
+            "scene_fingerprint": key, "modelled": modelled(scene, network.dim),
             "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
                         **network.statistics()},
             "timing": phases.report(), "warnings": log.warnings}
@@ -207,7 +207,7 @@ def introduce(log, network, scene):
     if scene["packing"]["filter"]:
         removed = stats["filtering"]["removed_contacts"]
         log("  filtering removed contacts: " + ", ".join(f"{k} {v}" for k, v in removed.items()))
-    for what, value in modelled(scene).items():
+    for what, value in modelled(scene, network.dim).items():
         log(f"  {what}: {value}")
 
 

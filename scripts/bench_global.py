@@ -23,14 +23,15 @@ petsc4py.init(sys.argv[:1])
 from mpi4py import MPI  # noqa: E402
 from petsc4py import PETSc  # noqa: E402
 
-from granfem.model.loadings import LOADINGS  # noqa: E402
+from granfem.model.dimension import dimension  # noqa: E402
 from granfem.model.network import build_network  # noqa: E402
 from granfem.moduli import evaluate  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.lattice import perturbed_lattice  # noqa: E402
 from granfem.packing.tiling import tile  # noqa: E402
+from granfem.solvers.assembly import ContactLaw  # noqa: E402
 from granfem.solvers.global_solve import DEFAULTS, MUMPS_ORDERING, GlobalSolver  # noqa: E402
-from granfem.solvers.system import ContactLaw, GlobalSystem  # noqa: E402
+from granfem.solvers.petsc import GlobalSystem  # noqa: E402
 from granfem.solvers.threads import blas_threads, threads_per_rank  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,7 +69,8 @@ def one(base, k, kt, comm):
     t_matrix, _ = wall(comm, lambda: system.matrix)
     t_assembly += t_matrix
     t_factor, solver = wall(comm, lambda: GlobalSolver(system))
-    t_solves, fields = wall(comm, lambda: {n: solver.solve(LOADINGS[n])[0] for n in ("K", "G")})
+    alphas = dimension(2).loadings
+    t_solves, fields = wall(comm, lambda: {n: solver.solve(alphas[n])[0] for n in ("K", "G")})
     t_bare, _ = wall(comm, lambda: bare_factorisation(solver.matrix))
     response = evaluate(system, fields)
     row = {"N": network.n_nodes, "dofs": system.layout.n_dofs, "ranks": comm.Get_size(),

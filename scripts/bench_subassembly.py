@@ -34,9 +34,10 @@ from granfem.model.network import build_network  # noqa: E402
 from granfem.moduli import evaluate  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.tiling import tile  # noqa: E402
+from granfem.solvers.assembly import ContactLaw  # noqa: E402
 from granfem.solvers.global_solve import solve_global  # noqa: E402
+from granfem.solvers.petsc import GlobalSystem  # noqa: E402
 from granfem.solvers.subassembly import predict  # noqa: E402
-from granfem.solvers.system import ContactLaw, GlobalSystem  # noqa: E402
 
 COMM = MPI.COMM_WORLD
 

@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 import scipy.sparse.linalg as spla  # noqa: E402
 
-from granfem.model.element import contact_frames  # noqa: E402
+from granfem.model.dimension import dimension  # noqa: E402
 from granfem.model.prestress import frame_matrix  # noqa: E402
 from granfem.packing import search  # noqa: E402
 from granfem.packing.dem import DEM  # noqa: E402
@@ -70,7 +70,7 @@ def hessian(dem, keep, shift=1e-10):
     model's geometric stiffness (:func:`granfem.model.prestress.frame_matrix`, ft = 0:
     -fn / |l| t t^T)."""
     p, q, l, _, delta = contacts_now(dem)
-    n, t, d = contact_frames(l)
+    n, t, d = dimension(2).contact_frames(l)
     frame = np.stack([n, t], axis=2)  # columns n, t
     s_g = frame_matrix(dem.kn * delta, np.zeros_like(delta), d)
     K = (dem.kn * n[:, :, None] * n[:, None, :]

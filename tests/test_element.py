@@ -3,15 +3,16 @@
 import numpy as np
 import pytest
 
-from granfem.model.element import (
-    affine_relative_displacement,
-    average_element_matrix,
-    contact_frames,
-    element_matrices,
-    kinematic_matrix,
-    lever_arms,
-    spring_stiffness,
-)
+from granfem.model.dimension import dimension
+from granfem.model.element import element_matrices, lever_arms
+
+PLANE = dimension(2)  # the paper's element (the tests of d = 2)
+affine_relative_displacement = PLANE.affine_relative_displacement
+average_element_matrix = PLANE.average_element_matrix
+average_kinematics = PLANE.average_kinematics
+contact_frames = PLANE.contact_frames
+kinematic_matrix = PLANE.kinematic_matrix
+spring_stiffness = PLANE.springs
 
 EPS = 100 * np.finfo(float).eps
 
@@ -116,8 +117,6 @@ def test_average_element_matrix_is_orientation_average():
 
 
 def test_average_kinematics_give_eq_22():
-    from granfem.model.element import average_kinematics
-
     b, springs = average_kinematics(2, 1.0, 0.3, 0.7, rotations=True)
     k = element_matrices(b, springs)
     np.testing.assert_allclose(k[1], average_element_matrix(1.0, 0.3, 0.7), rtol=0, atol=1e-15)

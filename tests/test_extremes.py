@@ -97,8 +97,9 @@ def test_maxwell_count_against_the_dense_null_space():
 
     from granfem.model.network import build_network
     from granfem.packing.io import read_packing
+    from granfem.solvers.assembly import ContactLaw
     from granfem.solvers.global_solve import solve_global
-    from granfem.solvers.system import ContactLaw, GlobalSystem
+    from granfem.solvers.petsc import GlobalSystem
 
     network = build_network(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"))
     system = GlobalSystem(network, ContactLaw(1.0, 0.0), MPI.COMM_SELF)
@@ -106,7 +107,7 @@ def test_maxwell_count_against_the_dense_null_space():
     eig = np.linalg.eigvalsh(sp.csr_matrix((av, aj, ai)).toarray())
     null = int(np.sum(eig < 1e-10 * eig.max()))
     assert np.sum(eig < 1e-6 * eig.max()) == null  # a clean gap: the count is not a guess
-    assert network.maxwell_floppy_modes(system.layout.d) == null - 2
+    assert network.maxwell_floppy_modes(system.law.rotations) == null - 2
     solution = solve_global(system, loadings=("K",))
     assert 0 < solution.floppy_modes <= null - 2
     system.destroy()

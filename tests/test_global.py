@@ -4,16 +4,19 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from granfem.model.loadings import LOADINGS
+from granfem.model.dimension import dimension
 from granfem.model.network import build_network
 from granfem.moduli import evaluate, uniform_strain_isotropic
 from granfem.packing.io import Packing
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
 from granfem.packing.tiling import tile
+from granfem.solvers.assembly import ContactLaw
 from granfem.solvers.global_solve import solve_global
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.solvers.petsc import GlobalSystem
 
 RTOL = 1e-10
+
+LOADINGS = dimension(2).loadings  # the paper's (Eq. 18)
 
 
 def respond(packing, kt, comm=MPI.COMM_WORLD, pin_node=0, filtering=True, lever_arm="radius"):

@@ -6,9 +6,10 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "granfem"
-# petsc4py is imported only where matrices, index sets, KSPs and the options database live,
-# and where PETSc is initialised from the command line
-PETSC_ALLOWED = {"solvers/system.py", "solvers/global_solve.py", "cli.py", "paper/command.py"}
+# petsc4py is imported only by the PETSc adapter (which initialises PETSc with the command
+# line's options; granfem.solvers.global_solve takes PETSc from it) and by the paper's
+# command, which starts PETSc for its own runs
+PETSC_ALLOWED = {"solvers/petsc.py", "paper/command.py"}
 
 
 def imported_modules(path: Path) -> set[str]:

@@ -17,8 +17,9 @@ from granfem.model.network import build_network
 from granfem.moduli import evaluate
 from granfem.packing.io import Packing, read_packing
 from granfem.packing.lattice import perturbed_lattice
+from granfem.solvers.assembly import ContactLaw
 from granfem.solvers.global_solve import solve_global
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.solvers.petsc import GlobalSystem
 
 ROOT = Path(__file__).resolve().parents[1]
 LOADING = {"K": np.eye(2), "G": np.diag([-1.0, 1.0])}

@@ -21,7 +21,8 @@ from granfem.model.network import build_network
 from granfem.packing.io import read_packing, write_packing
 from granfem.packing.lattice import perturbed_lattice
 from granfem.solvers import global_solve
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.solvers.assembly import ContactLaw
+from granfem.solvers.petsc import GlobalSystem
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,7 +14,8 @@ from granfem.model import rigidity
 from granfem.model.network import build_network
 from granfem.packing.io import Packing, read_packing
 from granfem.packing.lattice import perturbed_lattice
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.solvers.assembly import ContactLaw
+from granfem.solvers.petsc import GlobalSystem
 
 ROOT = Path(__file__).resolve().parents[1]
 NULL = 1e-12  # eigenvalue / largest row sum counted as zero (the zeros here are ~1e-16)

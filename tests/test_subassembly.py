@@ -8,17 +8,19 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from granfem.model.element import contact_frames
-from granfem.model.loadings import LOADINGS
+from granfem.model.dimension import dimension
 from granfem.model.neighbourhood import adjacency, hop_sets
 from granfem.model.network import Network, build_network
 from granfem.moduli import evaluate
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
+from granfem.solvers.assembly import ContactLaw
 from granfem.solvers.global_solve import solve_global
+from granfem.solvers.petsc import GlobalSystem
 from granfem.solvers.subassembly import predict
-from granfem.solvers.system import ContactLaw, GlobalSystem
 
 EPS = 100 * np.finfo(float).eps
+
+LOADINGS = dimension(2).loadings  # the paper's (Eq. 18)
 
 
 def moduli_of(system, prediction):
@@ -216,7 +218,7 @@ def one_node_network():
     """One particle touching its own images across a unit box (built by hand: a packing
     file may not hold self-contacts). On 2 ranks, rank 0 owns no node."""
     branch = np.array([[1.0, 0.0], [0.5, np.sqrt(3) / 2]])
-    normal, tangent, length = contact_frames(branch)
+    normal, tangent, length = dimension(2).contact_frames(branch)
     return Network(packing=types.SimpleNamespace(box=np.array([1.0, np.sqrt(3) / 2])),
                    filtering=None, particle=np.array([0]), contacts=np.array([[0, 0], [0, 0]]),
                    contact_id=np.arange(2), branch=branch, normal=normal, tangent=tangent,

@@ -24,11 +24,14 @@ import numpy as np
 def residual_parts(force, moment, normal_force):
     """(max_p |F^p|, max_p |M^p|, sum_c |f_n^c|, contacts with f_n != 0).
 
-    force (n, 2) resultant forces, moment (n,) resultant moments (an empty array without
-    rotations), normal_force (m,) the normal contact forces."""
+    force (n, d) resultant forces, moment (n,) magnitudes of the resultant moments (an empty
+    array without rotations), normal_force (m,) the normal contact forces."""
     fmax = 0.0
     if force.shape[0] > 0:
-        fmax = float(np.max(np.sqrt(force[:, 0] ** 2 + force[:, 1] ** 2)))
+        square = np.zeros(force.shape[0])
+        for k in range(force.shape[1]):
+            square += force[:, k] ** 2
+        fmax = float(np.max(np.sqrt(square)))
     mmax = float(np.max(np.abs(moment))) if moment.shape[0] > 0 else 0.0
     loaded = normal_force != 0.0
     return fmax, mmax, float(np.sum(np.abs(normal_force[loaded]))), int(np.sum(loaded))
@@ -47,7 +50,8 @@ def section4_residual(max_force, max_moment, sum_normal_force, loaded, mean_radi
 
 def residual(force, moment, normal_force, mean_radius) -> tuple[float, float]:
     """Section 4's (force ratio, moment ratio) of arrays held in one process."""
-    force = np.asarray(force, dtype=np.float64).reshape(-1, 2)
+    force = np.asarray(force, dtype=np.float64)
+    force = force if force.ndim == 2 else force.reshape(len(force), -1)  # (n, d)
     moment = np.asarray(moment if moment is not None else np.zeros(0), dtype=np.float64).ravel()
     parts = residual_parts(force, moment, np.asarray(normal_force, dtype=np.float64).ravel())
     ratios = section4_residual(*parts, float(mean_radius))

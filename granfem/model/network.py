@@ -12,9 +12,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from granfem.model.element import contact_frames, lever_arms
+from granfem.errors import InputError
+from granfem.model.dimension import Dimension, dimension, of_packing
+from granfem.model.element import lever_arms
 from granfem.packing.filtering import FilterResult, filter_contacts
 from granfem.packing.io import Packing
+
+# The mean radius a model is computed for, in the packing's length unit. The global matrix
+# holds k_n (translations) beside k_t R^2 (rotations) and the stress sums f l over A ~ R^d:
+# measured on the 2,000-disk G408 packing at k_t/k_n = 0.5 (x, r, box scaled), the moduli
+# are those of the unscaled packing for mean radii from 5e-111 to 5e109 and wrong, with a
+# failed residual check, from 5e-116 and 5e119 on (MUMPS takes the rotation pivots for
+# null ones): five decades of margin on either side.
+LENGTH_SCALE = (1e-105, 1e105)
 
 
 @dataclass
@@ -26,12 +36,17 @@ class Network:
     particle: np.ndarray   # (n_nodes,) packing index of each node
     contacts: np.ndarray   # (M, 2) node indices (tail p, head q) of the kept contacts
     contact_id: np.ndarray  # (M,) index of each kept contact in the packing's contact list
-    branch: np.ndarray     # (M, 2) l = X^q - X^p, with the periodic image
-    normal: np.ndarray     # (M, 2)
-    tangent: np.ndarray    # (M, 2)
+    branch: np.ndarray     # (M, d) l = X^q - X^p, with the periodic image
+    normal: np.ndarray     # (M, d)
+    tangent: np.ndarray    # (M, d) in 2D (the contact frame of granfem.model.dimension)
     length: np.ndarray     # (M,)
     radius: np.ndarray     # (n_nodes,)
-    position: np.ndarray   # (n_nodes, 2) centres wrapped into [0, box)
+    position: np.ndarray   # (n_nodes, d) centres wrapped into [0, box)
+
+    @property
+    def dim(self) -> Dimension:
+        """The dimension (granfem.model.dimension): d = x.shape[1] of the centres."""
+        return dimension(self.position.shape[1])
 
     @property
     def n_nodes(self) -> int:
@@ -43,7 +58,7 @@ class Network:
 
     @property
     def area(self) -> float:
-        """A of Eq. 2: the box area, voids included."""
+        """A of Eq. 2: the box's area (its volume in 3D), voids included."""
         return float(np.prod(self.packing.box))
 
     @property
@@ -64,14 +79,15 @@ class Network:
 
         return adjacency(self.n_nodes, self.contacts)
 
-    def maxwell_floppy_modes(self, dofs_per_node: int) -> int:
+    def maxwell_floppy_modes(self, rotations: bool) -> int:
         """Maxwell's lower bound on the floppy modes of the network with one particle's
-        translations pinned: degrees of freedom less the two pinned translations less the
-        constraints (one per contact with k_t = 0, two with k_t > 0). Exact when the
-        network carries no state of self-stress (checked against the dense null space in
-        tests/test_extremes.py)."""
-        per_contact = 1 if dofs_per_node == 2 else 2
-        return max(0, dofs_per_node * self.n_nodes - 2 - per_contact * self.n_contacts)
+        translations pinned: degrees of freedom less the d pinned translations less the
+        constraints (one per contact with k_t = 0, d with k_t > 0: granfem.model.dimension).
+        Exact when the network carries no state of self-stress (checked against the dense
+        null space in tests/test_extremes.py)."""
+        dim = self.dim
+        return max(0, dim.dofs_per_node(rotations) * self.n_nodes - dim.translations
+                   - dim.constraints_per_contact(rotations) * self.n_contacts)
 
     def arms(self, lever_arm: str) -> np.ndarray:
         """Lever arms (a^p, a^q) of every contact, see granfem.model.element."""
@@ -80,7 +96,7 @@ class Network:
 
     def statistics(self) -> dict:
         pk = self.packing
-        solids = np.pi * np.sum(pk.r**2)
+        solids = float(np.sum(self.dim.ball_measure(pk.r)))
         return {"particles_in_file": pk.n_particles, "contacts_in_file": pk.n_contacts,
                 "particles": self.n_nodes, "contacts": self.n_contacts,
                 "coordination": self.coordination,
@@ -90,11 +106,14 @@ class Network:
 
 
 def morton_order(position: np.ndarray, box: np.ndarray, bits: int = 16) -> np.ndarray:
-    """Permutation sorting points along a Z-order curve of the box."""
+    """Permutation sorting points along a Z-order curve of the box (bits per axis: the
+    d interleaved axes fill bits * d of the code)."""
+    d = position.shape[1]
     cells = np.clip((position / box * (1 << bits)).astype(np.int64), 0, (1 << bits) - 1)
     code = np.zeros(len(position), dtype=np.int64)
     for b in range(bits):
-        code |= ((cells[:, 0] >> b) & 1) << (2 * b) | ((cells[:, 1] >> b) & 1) << (2 * b + 1)
+        for axis in range(d):
+            code |= ((cells[:, axis] >> b) & 1) << (d * b + axis)
     return np.argsort(code, kind="stable")
 
 
@@ -106,7 +125,10 @@ def build_network(packing: Packing, filtering: bool = True) -> Network:
 
 def network_of(packing: Packing, result: FilterResult) -> Network:
     """The network of the particles and contacts that ``result`` keeps, nodes in Morton
-    order."""
+    order. A dimension the model is not written for, or a length scale outside
+    LENGTH_SCALE, is an InputError."""
+    dim = of_packing(packing)
+    check_length_scale(packing)
     active = np.flatnonzero(result.active)
     wrapped = np.mod(packing.x[active], packing.box)
     particle = active[morton_order(wrapped, packing.box)]
@@ -114,8 +136,19 @@ def network_of(packing: Packing, result: FilterResult) -> Network:
     node_of[particle] = np.arange(len(particle))
     contact_id = np.flatnonzero(result.keep)
     branch = packing.branch()[contact_id]
-    normal, tangent, length = contact_frames(branch)
+    normal, tangent, length = dim.contact_frames(branch)
     return Network(packing=packing, filtering=result, particle=particle,
                    contacts=node_of[packing.contacts[contact_id]], contact_id=contact_id,
                    branch=branch, normal=normal, tangent=tangent, length=length,
                    radius=packing.r[particle], position=np.mod(packing.x[particle], packing.box))
+
+
+def check_length_scale(packing: Packing) -> None:
+    """Refuse a packing whose mean radius lies outside LENGTH_SCALE: its moduli would be
+    meaningless in double precision (the bound's comment says what was measured)."""
+    low, high = LENGTH_SCALE
+    mean = float(np.mean(packing.r))
+    if not low <= mean <= high:
+        raise InputError(packing.source, "r", f"a mean radius in [{low:g}, {high:g}] (the "
+                         f"range where double precision resolves the stiffness of rotations "
+                         f"beside translations; rescale x, r and box), got {mean:.3g}")

@@ -17,7 +17,7 @@ i.e. in the contact frame, on (dl_n, dl_t) = (n . dl, t . dl), the symmetric mat
 
     S_g = [[0, -ft/|l|], [-ft/|l|, -fn/|l|]].
 
-granfem assembles stiffness as sum_c B^T diag(w) B (granfem.solvers.system): S_g is written
+granfem assembles stiffness as sum_c B^T diag(w) B (granfem.solvers.assembly): S_g is written
 the same way, as two rows Q^T [r_n; r_t] (r_n = [-n, 0, n, 0], r_t = [-t, 0, t, 0] on the
 element DOFs) with weights the eigenvalues of S_g (one of them 0 when ft = 0). The affine
 terms of Eqs. 16-17 get the same rows applied to the mean field: (n . alpha l, t . alpha l).
@@ -70,14 +70,15 @@ def frame_matrix(fn, ft, length) -> np.ndarray:
     return s
 
 
-def geometric_rows(normal, tangent, fn, ft, length, rotations: bool):
-    """Rows G (M, 2, 2d) and weights w (M, 2) with K_g = sum_r w_r G_r^T G_r on the element
-    DOFs [u^p, (w^p), u^q, (w^q)], and Q (M, 2, 2): the rows are Q^T [r_n; r_t]."""
+def geometric_rows(dim, normal, tangent, fn, ft, length, rotations: bool):
+    """Rows G (M, 2, 2 ends x dofs) and weights w (M, 2) with K_g = sum_r w_r G_r^T G_r on
+    the element DOFs [u^p, (w^p), u^q, (w^q)] of the dimension ``dim``
+    (granfem.model.dimension), and Q (M, 2, 2): the rows are Q^T [r_n; r_t]."""
     weights, q = np.linalg.eigh(frame_matrix(fn, ft, length))
-    d = 3 if rotations else 2
-    base = np.zeros((len(fn), 2, 2 * d))
-    base[:, 0, 0:2], base[:, 0, d:d + 2] = -normal, normal
-    base[:, 1, 0:2], base[:, 1, d:d + 2] = -tangent, tangent
+    width, u = dim.dofs_per_node(rotations), dim.translation
+    base = np.zeros((len(fn), 2, 2 * width))
+    base[:, 0, u], base[:, 0, width:][:, u] = -normal, normal
+    base[:, 1, u], base[:, 1, width:][:, u] = -tangent, tangent
     rows = np.einsum("mab,mai->mbi", q, base)  # Q^T [r_n; r_t]
     return rows, weights, q
 
@@ -98,20 +99,20 @@ class Prestress:
     fn: np.ndarray          # (M,) initial normal force of every contact of the network
     ft: np.ndarray          # (M,) initial tangential force
     source: str
-    rows: np.ndarray        # (M, 2, 2d) geometric rows
+    rows: np.ndarray        # (M, 2, 2 ends x dofs per node) geometric rows
     weights: np.ndarray     # (M, 2)
     q: np.ndarray           # (M, 2, 2) eigenvectors of S_g
 
     @classmethod
     def build(cls, network, kn: float, rotations: bool) -> Prestress:
         fn, ft, source = initial_forces(network, kn, rotations)
-        rows, weights, q = geometric_rows(network.normal, network.tangent, fn, ft,
-                                          network.length, rotations)
+        rows, weights, q = geometric_rows(network.dim, network.normal, network.tangent, fn,
+                                          ft, network.length, rotations)
         return cls(fn=fn, ft=ft, source=source, rows=rows, weights=weights, q=q)
 
     def frame_displacement(self, network, alpha, contacts, translations=None) -> np.ndarray:
         """(dl_n, dl_t) of ``contacts``: the mean field's plus the fluctuations' relative
-        translation ``translations`` (len(contacts), 2) if given."""
+        translation ``translations`` (len(contacts), d) if given."""
         g = affine_frame_displacement(alpha, network.branch[contacts], network.normal[contacts],
                                       network.tangent[contacts])
         if translations is not None:

@@ -4,8 +4,9 @@ Each field set is two files, ``NAME_particles.xdmf`` and ``NAME_contacts.xdmf`` 
 cannot read back a mixed vertex + line topology, so each file has one cell type):
 
 - particles: points (``vertex`` cells) with ``radius``, packing index ``particle`` and,
-  per loading L, the fluctuation displacement ``u_L`` (3 components, the third 0, so
-  ParaView can glyph it) and rotation ``omega_L``, plus any extra node arrays;
+  per loading L, the fluctuation displacement ``u_L`` (3 components, those beyond d zero,
+  so ParaView can glyph it) and rotation ``omega_L`` (a scalar in 2D), plus any extra node
+  arrays;
 - contacts: ``line`` cells with normal and tangential force ``fn_L``, ``ft_L``, on the
   same points plus, for each contact that crosses the periodic boundary, the head's image
   at X^p + l (flagged ``image = 1``, repeating the head's point data), so that such a
@@ -26,6 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from granfem.errors import agreed
+
+SPACE = 3  # ParaView's points and vectors have three components, whatever the packing's d
 
 
 def gather_rows(comm, local: np.ndarray, index: np.ndarray, total: int) -> np.ndarray | None:
@@ -49,6 +52,7 @@ def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
     this rank's owned nodes (layout.node_start:node_end)."""
 
     comm, lay, nw = system.comm, system.layout, system.network
+    dim = nw.dim
     path = Path(path)
     paths = [path.with_name(f"{path.stem}_{part}.xdmf") for part in ("particles", "contacts")]
     point_data = {}
@@ -56,10 +60,12 @@ def write_fields(path, system, fields: dict, contact_forces: dict | None = None,
     for name, field in fields.items():
         full = gather_rows(comm, np.asarray(field).reshape(-1, lay.d), owned_nodes, nw.n_nodes)
         if full is not None:
-            u = np.zeros((nw.n_nodes, 3))
-            u[:, :2] = full[:, :2]
+            u = np.zeros((nw.n_nodes, SPACE))
+            u[:, : dim.translations] = full[:, dim.translation]
             point_data[f"u_{name}"] = u
-            point_data[f"omega_{name}"] = full[:, 2] if lay.d == 3 else np.zeros(nw.n_nodes)
+            rotation = (full[:, dim.rotation] if lay.d > dim.translations else
+                        np.zeros((nw.n_nodes, dim.n_rotations)))
+            point_data[f"omega_{name}"] = rotation[:, 0] if dim.n_rotations == 1 else rotation
     for name, values in (node_arrays or {}).items():
         full = gather_rows(comm, values, owned_nodes, nw.n_nodes)
         if full is not None:
@@ -82,9 +88,10 @@ def _write_meshes(paths, nw, point_data, forces) -> None:
     head_point = nw.position[tail] + nw.branch
     crosses = np.any(np.abs(head_point - nw.position[head]) > 1e-9 * nw.packing.box, axis=1)
     image_of = head[crosses]
-    points = np.zeros((nw.n_nodes + len(image_of), 3))
-    points[: nw.n_nodes, :2] = nw.position
-    points[nw.n_nodes:, :2] = head_point[crosses]
+    d = nw.position.shape[1]
+    points = np.zeros((nw.n_nodes + len(image_of), SPACE))
+    points[: nw.n_nodes, :d] = nw.position
+    points[nw.n_nodes:, :d] = head_point[crosses]
     line_head = head.copy()
     line_head[crosses] = nw.n_nodes + np.arange(len(image_of))
     source = np.concatenate([np.arange(nw.n_nodes), image_of])
@@ -92,9 +99,11 @@ def _write_meshes(paths, nw, point_data, forces) -> None:
     point_data["radius"] = nw.radius[source]
     point_data["particle"] = nw.particle[source].astype(np.float64)
     point_data["image"] = (np.arange(len(source)) >= nw.n_nodes).astype(np.float64)
+    tangents = d - 1  # tangential force components (zero without tangential springs)
     for name, f in forces.items():
+        ft = f[:, 1:] if f.shape[1] > 1 else np.zeros((nw.n_contacts, tangents))
         cell_data[f"fn_{name}"] = [f[:, 0]]
-        cell_data[f"ft_{name}"] = [f[:, 1] if f.shape[1] > 1 else np.zeros(nw.n_contacts)]
+        cell_data[f"ft_{name}"] = [ft[:, 0] if tangents == 1 else ft]
     real = {k: v[: nw.n_nodes] for k, v in point_data.items()}
     _write_atomic(paths[0], meshio.Mesh(points[: nw.n_nodes],
                                         [("vertex", np.arange(nw.n_nodes)[:, None])],

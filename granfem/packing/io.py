@@ -59,23 +59,29 @@ class Packing:
     def n_contacts(self) -> int:
         return len(self.contacts)
 
+    @property
+    def dim(self) -> int:
+        """The dimension d: the columns of the centres x (N, d)."""
+        return int(np.shape(self.x)[1])
+
     def branch(self) -> np.ndarray:
-        """Branch vectors l = x[q] + shift * box - x[p], shape (M, 2)."""
+        """Branch vectors l = x[q] + shift * box - x[p], shape (M, d)."""
         p, q = self.contacts.T
         return self.x[q] + self.shift * self.box - self.x[p]
 
     def validate(self) -> Packing:
         """Check shapes, values and the contact list; raise InputError naming the field."""
         src = self.source
-        box = _float_array(src, "box", self.box, (2,))
-        x = _float_array(src, "x", self.x, (None, 2))
+        x = _float_array(src, "x", self.x, (None, None), shape_text="(N, d)")
+        d = x.shape[1]
+        box = _float_array(src, "box", self.box, (d,), shape_text="(d,) with d = x.shape[1]")
         n = len(x)
         r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
         contacts = _int_array(src, "contacts", self.contacts, (None, 2))
         m = len(contacts)
         shift = _int_array(src, "shift", self.shift, (m,),
-                           shape_text="(M, 2) with M = len(contacts)",
-                           ncols=2)
+                           shape_text="(M, d) with M = len(contacts), d = x.shape[1]",
+                           ncols=d)
         if np.any(box <= 0):
             raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
         if n == 0:

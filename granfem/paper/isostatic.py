@@ -73,7 +73,8 @@ def softest_modes(network) -> dict:
     import scipy.sparse as sp
     from mpi4py import MPI
 
-    from granfem.solvers.system import ContactLaw, GlobalSystem
+    from granfem.solvers.assembly import ContactLaw
+    from granfem.solvers.petsc import GlobalSystem
 
     system = GlobalSystem(network, ContactLaw(1.0, 0.0), MPI.COMM_SELF)
     ai, aj, av = system.matrix.getValuesCSR()

@@ -1,11 +1,12 @@
 """The exact ("DEM-equivalent") response: the global equilibrium solve under an imposed
 periodic affine deformation (Eq. 16 over the whole assembly, every particle inner).
 
-Rigid modes: the fluctuation system is singular by the two rigid translations of the
-periodic assembly. One particle's translations are pinned (its rows and columns replaced
-by the identity, scaled by K's mean diagonal) because that works with any KSP, direct or
-iterative, and costs nothing; the solution is then shifted to zero mean translation
-(Eq. 10: fluctuations average to zero), which changes no relative displacement. Which
+Rigid modes: the fluctuation system is singular by the d rigid translations of the
+periodic assembly (granfem.model.dimension). One particle's translations are pinned (its
+rows and columns replaced by the identity, scaled by K's mean diagonal) because that works
+with any KSP, direct or iterative, and costs nothing; the solution is then shifted to zero
+mean translation (Eq. 10: fluctuations average to zero), which changes no relative
+displacement. Which
 particle is pinned does not change the moduli (tested).
 
 The KSP has the options prefix ``granfem_global_``. Defaults: ``preonly`` + MUMPS
@@ -28,13 +29,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from granfem.errors import SolverError, collective
 from granfem.model.element import contact_forces
 from granfem.model.equilibrium import residual_parts, section4_residual
-from granfem.model.loadings import LOADINGS
-from granfem.solvers.system import GlobalSystem
+from granfem.solvers.petsc import GlobalSystem, PETSc
 from granfem.solvers.threads import blas_threads, threads_per_rank
 
 PREFIX = "granfem_global_"
@@ -46,6 +45,8 @@ MUMPS_ORDERING_RANKS = 2     # AMF
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
 MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
 EPS = np.finfo(float).eps
+DEFAULT_RESIDUAL_TOL = 1e-8  # the scene's analysis.residual_tol default
+ROUND_OFF_MARGIN = 10.0  # a residual within this factor of its round-off floor is accepted
 
 
 def mumps_ordering(ranks: int) -> int:
@@ -62,6 +63,8 @@ class Solution:
     residual_moment: dict              # loading -> max |moment| / (mean |f_n| R-bar)
     residual_floor: dict               # loading -> what double precision can resolve
     floppy_modes: int | None           # MUMPS null pivots (None: not a MUMPS factorisation)
+    linear_residual: dict = field(default_factory=dict)  # loading -> ||K u - b|| / ||b||
+    linear_floor: dict = field(default_factory=dict)     # loading -> its round-off floor
     iterations: dict = field(default_factory=dict)
     negative_pivots: int | None = None  # MUMPS INFOG(12) of LDL^T: > 0, not positive (prestress)
     timings: dict = field(default_factory=dict)
@@ -113,14 +116,6 @@ def apply_options(ksp: PETSc.KSP, options: dict) -> dict:
     return {**resolved, **{k: str(v) for k, v in options.items()}}
 
 
-def petsc_metadata() -> dict:
-    """Versions of PETSc and petsc4py and the options database, for a run's metadata."""
-    import petsc4py
-
-    return {"petsc": ".".join(map(str, PETSc.Sys.getVersion())),
-            "petsc4py": petsc4py.__version__, "petsc_options": PETSc.Options().getAll()}
-
-
 def petsc_message(exc: PETSc.Error) -> str:
     """The one line of a PETSc error that says what went wrong (its last line)."""
     lines = [line.split("] ", 1)[-1].strip() for line in str(exc).splitlines() if line.strip()]
@@ -135,13 +130,20 @@ class GlobalSolver:
         lay = system.layout
         self._t0 = time.perf_counter()
         self.matrix = system.matrix.duplicate(copy=True)
-        self.pinned = (lay.d * pin_node + np.arange(2)).astype(PETSc.IntType)
+        translations = np.arange(lay.d)[system.dim.translation]
+        self.pinned = (lay.d * pin_node + translations).astype(PETSc.IntType)
         mine = self.pinned[(self.pinned >= lay.dof_start) & (self.pinned < lay.dof_end)]
         diag = system.matrix.getDiagonal()
         scale = diag.sum() / diag.getSize()
         diag.destroy()
         self.matrix.zeroRowsColumns(mine, diag=scale)
         self._pinned_mine = mine
+        # what the residual check of each solve needs: ||K||_inf of the pinned matrix and
+        # the most entries in a row (a node's DOFs coupled to itself and its neighbours)
+        self.matrix_norm = self.matrix.norm(PETSc.NormType.INFINITY)
+        degree = np.bincount(system.network.contacts.ravel(), minlength=lay.n_nodes).max()
+        self.row_width = lay.d * (1 + int(degree))
+        self.residuals = {}  # alpha key -> (relative residual, its round-off floor)
         options = options or {}
         self.workspace_percent = MUMPS_WORKSPACE_PERCENT
         # one share of the cores per rank: BLAS threads of several ranks must not contend
@@ -216,9 +218,12 @@ class GlobalSolver:
         x = b.duplicate()
         with blas_threads(self.blas_threads):
             self.ksp.solve(b, x)
-        b.destroy()
         reason = self.ksp.getConvergedReason()
+        if reason > 0:
+            self.residuals[_key(alpha)] = self._relative_residual(b, x)
+        b.destroy()
         if reason <= 0:
+            x.destroy()
             detail = ""
             if self.mumps:
                 detail = (f"; MUMPS INFOG(1) = {self.infog(1)}, INFOG(2) = {self.infog(2)} "
@@ -229,8 +234,22 @@ class GlobalSolver:
                 f"{self.ksp.getIterationNumber()} iterations{detail}"))
         field = x.getArray().copy()
         x.destroy()
-        remove_mean_translation(field, self.system.layout)
+        remove_mean_translation(field, self.system.layout, self.system.dim.translation)
         return field, self.ksp.getIterationNumber()
+
+    def _relative_residual(self, b, x) -> tuple[float, float]:
+        """||K u - b||_inf / ||b||_inf of the pinned system (K u as PETSc computes it) and
+        its round-off floor eps (entries per row) ||K||_inf ||u||_inf / ||b||_inf: what
+        computing K u in double precision can resolve."""
+        r = b.duplicate()
+        self.matrix.mult(x, r)
+        r.axpy(-1.0, b)
+        norm_r, norm_b = r.norm(PETSc.NormType.INFINITY), b.norm(PETSc.NormType.INFINITY)
+        r.destroy()
+        if norm_b == 0.0:
+            return (0.0 if norm_r == 0.0 else float("inf")), 0.0
+        floor = EPS * self.row_width * self.matrix_norm * x.norm(PETSc.NormType.INFINITY)
+        return float(norm_r / norm_b), float(floor / norm_b)
 
     def destroy(self):
         if self.ksp is not None:
@@ -239,11 +258,16 @@ class GlobalSolver:
         self._scope.remove()
 
 
-def remove_mean_translation(field: np.ndarray, layout) -> None:
+def _key(alpha) -> tuple:
+    return tuple(np.asarray(alpha, dtype=float).ravel())
+
+
+def remove_mean_translation(field: np.ndarray, layout, translation: slice) -> None:
     """Shift the translation fluctuations to zero mean over all particles (Eq. 10)."""
     local = field.reshape(-1, layout.d)
-    mean = layout.comm.allreduce(local[:, :2].sum(axis=0), op=MPI.SUM) / layout.n_nodes
-    local[:, :2] -= mean
+    u = translation
+    mean = layout.comm.allreduce(local[:, u].sum(axis=0), op=MPI.SUM) / layout.n_nodes
+    local[:, u] -= mean
 
 
 def equilibrium_residual(system: GlobalSystem, alpha, field: np.ndarray):
@@ -255,10 +279,12 @@ def equilibrium_residual(system: GlobalSystem, alpha, field: np.ndarray):
     isostaticity, where the fluctuations nearly cancel the mean field), double precision
     cannot resolve the resultant better than about eps * (largest contact term) * (most
     contacts on a particle), which relative to the mean normal force is the floor."""
+    dim = system.dim
     res = system.generalised_force(alpha, field).reshape(-1, system.layout.d)
-    moment = res[:, 2] if system.layout.d == 3 else np.zeros(0)
+    rotations = res[:, dim.rotation]  # none without rotations (k_t = 0)
+    moment = np.hypot.reduce(np.abs(rotations), axis=1) if rotations.size else np.zeros(0)
     fn = contact_forces(system.springs, system.relative_displacement(alpha, field))[:, 0]
-    fmax, mmax, total, loaded = residual_parts(res[:, :2], moment, fn)
+    fmax, mmax, total, loaded = residual_parts(res[:, dim.translation], moment, fn)
     comm = system.comm
     largest = comm.allreduce(system.largest_contact_term(alpha, field), op=MPI.MAX)
     fmax, mmax = comm.allreduce(fmax, op=MPI.MAX), comm.allreduce(mmax, op=MPI.MAX)
@@ -271,27 +297,51 @@ def equilibrium_residual(system: GlobalSystem, alpha, field: np.ndarray):
     return float(force), float(moment), float(floor)
 
 
-def solve_global(system: GlobalSystem, loadings=("K", "G", "S"), pin_node: int = 0,
-                 options: dict | None = None) -> Solution:
-    """Factorise once, solve every loading, measure the equilibrium residual of each.
+def check_linear_residual(name: str, residual: float, floor: float, tol: float,
+                          options: dict) -> None:
+    """The solve's own check: ||K u - b|| / ||b|| of the pinned system within ``tol`` or
+    within 10x its round-off floor; otherwise a (collective) SolverError, never a row. A KSP
+    can report convergence for a field that is not the solution (``preonly`` with no
+    factorisation, a loose ``ksp_rtol``, MUMPS options that discard pivots)."""
+    if residual <= tol or residual <= ROUND_OFF_MARGIN * floor:
+        return
+    raise collective(SolverError(
+        f"global solve ({options}), loading {name}: relative residual ||K u - b|| / ||b|| = "
+        f"{residual:.3g} > analysis.residual_tol = {tol:g} (round-off floor {floor:.2g}): the "
+        f"field is not the solution; use a direct solver or tighten ksp_rtol"))
+
+
+def solve_global(system: GlobalSystem, loadings=None, pin_node: int = 0,
+                 options: dict | None = None,
+                 residual_tol: float = DEFAULT_RESIDUAL_TOL) -> Solution:
+    """Factorise once, solve every loading (all the dimension's when ``loadings`` is
+    None), check each solve's relative residual against ``residual_tol``
+    (:func:`check_linear_residual`), measure the equilibrium residual of each.
 
     ``timings``: ``factorisation_s`` (pinned copy, options, symbolic and numeric
     factorisation, or the preconditioner's set-up), ``solves_s`` and ``residual_s``."""
     solver = GlobalSolver(system, pin_node=pin_node, options=options)
     try:
         fields, res_f, res_m, floor, its = {}, {}, {}, {}, {}
+        linear, linear_floor = {}, {}
         t0 = time.perf_counter()
+        alphas = system.dim.loadings
+        loadings = tuple(alphas) if loadings is None else loadings
         for name in loadings:
-            fields[name], its[name] = solver.solve(LOADINGS[name])
+            fields[name], its[name] = solver.solve(alphas[name])
+            linear[name], linear_floor[name] = solver.residuals[_key(alphas[name])]
+            check_linear_residual(name, linear[name], linear_floor[name], residual_tol,
+                                  solver.options)
         solves_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         for name in loadings:
             res_f[name], res_m[name], floor[name] = equilibrium_residual(
-                system, LOADINGS[name], fields[name])
+                system, alphas[name], fields[name])
         residual_s = time.perf_counter() - t0
         return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
                         residual_floor=floor, floppy_modes=solver.floppy_modes, iterations=its,
-                        negative_pivots=solver.negative_pivots,
+                        negative_pivots=solver.negative_pivots, linear_residual=linear,
+                        linear_floor=linear_floor,
                         timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
                                  "residual_s": residual_s},
                         options=solver.options)

@@ -27,7 +27,7 @@ pseudo-inverse of every patch, eigenvalues with |lambda| <= rcond max|lambda| di
 The load is orthogonal to exact null modes of a patch (b_I = -sum_c T^T B^T S Delta^alpha
 and a null mode v has B_c v = 0 on every contact of the patch), so those get zero
 fluctuation whatever the cut-off. A patch with no outer particle (the order covers the
-whole connected component, in a small periodic box) is singular by the two rigid
+whole connected component, in a small periodic box) is singular by the d rigid
 translations and always solved by the pseudo-inverse, whose minimum-norm solution is then
 the global solution (counted: ``floating``).
 
@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from mpi4py import MPI
 
-from granfem.model.loadings import LOADINGS
 from granfem.model.neighbourhood import HopSets, hop_sets
 from granfem.solvers import subassembly_report as report
 from granfem.solvers.patches import CSR_INDEX, RING_MIN, PatchMode, solve_patches
@@ -61,7 +60,7 @@ DEFAULT_RCOND = 1e-10
 class Prediction:
     """Approximate fluctuation field of one order and what it says about itself."""
 
-    fields: dict          # loading -> owned-DOF array {u*, w*}, the layout of system.matrix
+    fields: dict          # loading -> owned-DOF array {u*, w*}, the layout of system.layout
     diagnostics: dict     # JSON-serialisable statistics (granfem.solvers.subassembly_report)
     point_data: dict = field(default_factory=dict)  # name -> array over the owned nodes
     wall_s: float = 0.0   # all of this order's work (max over ranks), the report included
@@ -97,8 +96,8 @@ class Union:
 
     Every rank holds the whole network, so it computes the rows of its union (its owned
     nodes and a halo of other ranks' nodes) and their loads from the contacts that touch
-    them (GlobalSystem.rows_and_loads): no communication, and no PETSc matrix unless the
-    global solve needs one."""
+    them (granfem.solvers.assembly.Assembly.rows_and_loads): no communication, and no PETSc
+    matrix."""
 
     def __init__(self, system, union_nodes: np.ndarray, stiffness: str, alphas):
         d = system.layout.d
@@ -150,7 +149,8 @@ def predict(system, order: int, stiffness: str = "local", singular: str = "filte
     timing["index_sets_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    part = Union(system, sets.union, stiffness, [LOADINGS[name] for name in loadings])
+    alphas = system.dim.loadings
+    part = Union(system, sets.union, stiffness, [alphas[name] for name in loadings])
     timing["extraction_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

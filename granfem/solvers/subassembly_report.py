@@ -73,14 +73,15 @@ def counts(system, order, sets, status, discarded, loadings, stiffness, singular
 
 def fluctuation_shares(system, out: np.ndarray, loadings) -> dict:
     """Translation and rotation shares of the fluctuation, per loading."""
-    comm, lay, d = system.comm, system.layout, system.layout.d
+    comm, lay = system.comm, system.layout
+    u, w = system.dim.translation, system.dim.rotation
     rbar = system.network.mean_radius
     n = max(lay.n_nodes, 1)
     share = {}
     for k, name in enumerate(loadings):
-        u2 = comm.allreduce(float(np.sum(out[:, k, :2] ** 2)), op=MPI.SUM) / n
-        w2 = comm.allreduce(float(np.sum(out[:, k, 2] ** 2)), op=MPI.SUM) / n if d == 3 else 0.0
-        mean_u = comm.allreduce(out[:, k, :2].sum(axis=0), op=MPI.SUM) / n
+        u2 = comm.allreduce(float(np.sum(out[:, k, u] ** 2)), op=MPI.SUM) / n
+        w2 = comm.allreduce(float(np.sum(out[:, k, w] ** 2)), op=MPI.SUM) / n
+        mean_u = comm.allreduce(out[:, k, u].sum(axis=0), op=MPI.SUM) / n
         tot = u2 + rbar**2 * w2
         share[name] = {"rms_u": float(np.sqrt(u2)), "rms_w_times_Rbar": float(rbar * np.sqrt(w2)),
                        "translation_share": float(u2 / tot) if tot > 0 else float("nan"),
@@ -92,23 +93,25 @@ def fluctuation_shares(system, out: np.ndarray, loadings) -> dict:
 def deviations(system, out, loadings, exact: dict, share: dict, point_data: dict) -> dict:
     """Deviation of the predicted fluctuations from the exact ones, per loading."""
     comm, d = system.comm, system.layout.d
+    u, w = system.dim.translation, system.dim.rotation
+    rotations = d > system.dim.translations
     dev = {}
     for k, name in enumerate(loadings):
         if name not in exact:
             continue
         ref = np.asarray(exact[name]).reshape(-1, d)
-        du = out[:, k, :2] - np.array(share[name]["mean_u"]) - ref[:, :2]
-        eu = np.hypot(du[:, 0], du[:, 1])
+        du = out[:, k, u] - np.array(share[name]["mean_u"]) - ref[:, u]
+        eu = np.hypot.reduce(np.abs(du), axis=1)  # |du|
         point_data[f"deviation_u_{name}"] = eu
-        sums = [np.sum(eu**2), np.sum(ref[:, :2] ** 2)]
-        if d == 3:
-            ew = np.abs(out[:, k, 2] - ref[:, 2])
+        sums = [np.sum(eu**2), np.sum(ref[:, u] ** 2)]
+        if rotations:
+            ew = np.hypot.reduce(np.abs(out[:, k, w] - ref[:, w]), axis=1)
             point_data[f"deviation_w_{name}"] = ew
-            sums += [np.sum(ew**2), np.sum(ref[:, 2] ** 2)]
+            sums += [np.sum(ew**2), np.sum(ref[:, w] ** 2)]
         sums = comm.allreduce(np.array(sums, dtype=float), op=MPI.SUM)
         entry = {"relative_rms_u": float(np.sqrt(sums[0] / sums[1])) if sums[1] > 0 else 0.0,
                  "max_u": stats(comm, eu)["max"], "mean_u": stats(comm, eu)["mean"]}
-        if d == 3:
+        if rotations:
             entry.update({"relative_rms_w": float(np.sqrt(sums[2] / sums[3]))
                           if sums[3] > 0 else 0.0,
                           "max_w": stats(comm, ew)["max"], "mean_w": stats(comm, ew)["mean"]})

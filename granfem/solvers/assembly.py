@@ -1,19 +1,24 @@
-"""The global equilibrium system of a contact network, distributed over MPI ranks.
+"""The model's assembly of a contact network, distributed over MPI ranks (numpy, scipy and
+mpi4py; no PETSc).
 
-Particles are nodes with ``d`` DOFs each (u_1, u_2, w with rotations; u_1, u_2 when
-k_t = 0), numbered dof = d * node + k. Rank r owns a contiguous range of nodes (the
-network's nodes are in Morton order, so that range is a compact region) and inserts only
-the rows of the DOFs it owns, with global indices, from the contacts that touch them.
+Particles are nodes with ``layout.d`` DOFs each (the network's dimension says which:
+granfem.model.dimension; u_1, u_2, w in 2D with rotations, u_1, u_2 when k_t = 0), numbered
+dof = d * node + k. Rank r owns a contiguous range of nodes (the network's nodes are in
+Morton order, so that range is a compact region) and computes only the rows of the DOFs it
+owns, with global indices, from the contacts that touch them.
 
 The unknowns are the fluctuations (Eq. 10); an imposed displacement gradient alpha enters
 as the load b = -sum_c T^cT K^c U^{alpha,c} of Eqs. 16-17 (the sign makes K u = b the
 equilibrium condition: the generalised force on the nodes is b - K u). The matrix K here
-is the full, singular one (its null space holds the two rigid translations); the global
+is the full, singular one (its null space holds the rigid translations); the global
 solver pins a particle on a copy, and the sub-assembly method extracts submatrices of it.
 
-This module and the two solvers are granfem's PETSc boundary: outside them a fluctuation
-field is a numpy array of the DOFs this rank owns (``layout.dof_start:dof_end``), and the
-scatters that fetch the other ranks' DOFs stay inside :class:`GlobalSystem`.
+:class:`Assembly` holds the element rows, the loads, the owned ranges and the kinematics;
+the PETSc adapter (granfem.solvers.petsc) hands its rows to a PETSc matrix for the global
+solve, as dolfinx keeps ``fem/`` apart from ``fem/petsc.py``. Outside the adapter a
+fluctuation field is a numpy array of the DOFs this rank owns
+(``layout.dof_start:dof_end``); the other ranks' DOFs a rank needs are fetched here with
+mpi4py (:class:`GhostExchange`).
 """
 
 from __future__ import annotations
@@ -23,14 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from mpi4py import MPI
-from petsc4py import PETSc
 
-from granfem.model.element import (
-    affine_relative_displacement,
-    average_kinematics,
-    kinematic_matrix,
-    spring_stiffness,
-)
 from granfem.model.network import Network
 
 
@@ -48,13 +46,10 @@ class ContactLaw:
         """Particle rotations are modelled only where a tangential spring can turn them."""
         return self.kt > 0.0
 
-    @property
-    def dofs_per_node(self) -> int:
-        return 3 if self.rotations else 2
 
 
 class Layout:
-    """Which rank owns which nodes and DOFs."""
+    """Which rank owns which nodes and DOFs (``dofs_per_node`` of the network's dimension)."""
 
     def __init__(self, comm: MPI.Comm, n_nodes: int, dofs_per_node: int):
         self.comm, self.n_nodes, self.d = comm, n_nodes, dofs_per_node
@@ -75,60 +70,65 @@ class Layout:
         """Global DOFs of ``nodes``, shape (len(nodes), d)."""
         return self.d * np.asarray(nodes)[:, None] + np.arange(self.d)
 
-    def create_vec(self) -> PETSc.Vec:
-        vec = PETSc.Vec().createMPI((self.n_local_dofs, self.n_dofs), comm=self.comm)
-        vec.set(0.0)
-        return vec
-
-    def wrap(self, field: np.ndarray) -> PETSc.Vec:
-        """A distributed Vec sharing the memory of an owned-DOF array (destroy it after)."""
-        field = np.ascontiguousarray(field, dtype=PETSc.ScalarType)
-        if field.shape != (self.n_local_dofs,):
-            raise ValueError(f"a field of this rank's {self.n_local_dofs} DOFs, got shape "
-                             f"{field.shape}")
-        return PETSc.Vec().createWithArray(field, size=(self.n_local_dofs, self.n_dofs),
-                                           comm=self.comm)
+    def owner(self, dofs: np.ndarray) -> np.ndarray:
+        """The rank owning each global DOF."""
+        size = self.comm.Get_size()
+        bounds = np.array([self.n_nodes * k // size for k in range(size + 1)]) * self.d
+        return np.searchsorted(bounds, dofs, side="right") - 1
 
 
+class GhostExchange:
+    """Fetches given global DOFs of a distributed field (owned-DOF arrays on every rank)
+    from the ranks that own them, with mpi4py: the index lists are exchanged once, each
+    :meth:`gather` is one Alltoallv of the values (plain copies)."""
 
-def _aij_with_arrays(local: sp.csr_matrix, lay: Layout, comm) -> PETSc.Mat:
-    """A distributed AIJ matrix over this rank's rows ``local`` (sorted CSR, global columns),
-    handed over without copies: split into the diagonal block (owned columns, local
-    numbering) and the off-diagonal part (global numbering), as PETSc stores it."""
-    index = PETSc.IntType
-    sizes = ((lay.n_local_dofs, lay.n_dofs),) * 2
-    if comm.Get_size() == 1:
-        csr = (local.indptr.astype(index), local.indices.astype(index), local.data)
-    else:
-        # the off-diagonal entries (columns owned by other ranks) are few: find them, cut
-        # them out of the rows, and shift the rest to local column numbers
-        cols = local.indices
-        off = np.flatnonzero((cols < lay.dof_start) | (cols >= lay.dof_end))
-        rows = np.searchsorted(local.indptr, off, side="right") - 1
-        off_ptr = np.zeros(local.shape[0] + 1, dtype=np.int64)
-        np.cumsum(np.bincount(rows, minlength=local.shape[0]), out=off_ptr[1:])
-        diagonal = ((local.indptr - off_ptr).astype(index),
-                    (np.delete(cols, off) - lay.dof_start).astype(index),
-                    np.delete(local.data, off))
-        csr = (diagonal, (off_ptr.astype(index), cols[off].astype(index), local.data[off]))
-    mat = PETSc.Mat().createAIJWithArrays(size=sizes, csr=csr, comm=comm)
-    mat.assemble()
-    return mat
+    def __init__(self, layout: Layout, needed: np.ndarray):
+        self.layout, self.comm = layout, layout.comm
+        order = np.argsort(needed, kind="stable")
+        self._order = order  # needed[order] is sorted, hence grouped by owner rank
+        wanted = np.asarray(needed, dtype=np.int64)[order]
+        size = self.comm.Get_size()
+        self._recv_counts = np.bincount(layout.owner(wanted), minlength=size)
+        if size == 1:
+            self._send_index = wanted - layout.dof_start
+            return
+        self._send_counts = np.array(self.comm.alltoall(self._recv_counts.tolist()))
+        asked = np.empty(int(self._send_counts.sum()), dtype=np.int64)
+        self.comm.Alltoallv([wanted, self._recv_counts], [asked, self._send_counts])
+        self._send_index = asked - layout.dof_start
+
+    def gather(self, field: np.ndarray) -> np.ndarray:
+        """The ``needed`` DOFs of ``field`` (this rank's owned DOFs), in the order given."""
+        field = np.asarray(field, dtype=float)
+        if field.shape != (self.layout.n_local_dofs,):
+            raise ValueError(f"a field of this rank's {self.layout.n_local_dofs} DOFs, got "
+                             f"shape {field.shape}")
+        send = np.ascontiguousarray(field[self._send_index])
+        if self.comm.Get_size() == 1:
+            got = send
+        else:
+            got = np.empty(int(self._recv_counts.sum()))
+            self.comm.Alltoallv([send, self._send_counts], [got, self._recv_counts])
+        out = np.empty_like(got)
+        out[self._order] = got
+        return out
 
 
-class GlobalSystem:
-    """K (Eqs. 14, 16 summed over every contact) and the affine loads, for one contact law."""
+class Assembly:
+    """K (Eqs. 14, 16 summed over every contact) as rows, and the affine loads, for one
+    contact law: everything but the PETSc objects (granfem.solvers.petsc)."""
 
     def __init__(self, network: Network, law: ContactLaw, comm: MPI.Comm = MPI.COMM_WORLD):
         self.network, self.law, self.comm = network, law, comm
-        self.layout = Layout(comm, network.n_nodes, law.dofs_per_node)
+        self.dim = network.dim
+        self.layout = Layout(comm, network.n_nodes, self.dim.dofs_per_node(law.rotations))
         lay = self.layout
         tail, head = network.contacts.T
         # contacts this rank computes forces of (its tail particles) ...
         self.owned = np.flatnonzero(lay.owns(tail))
         # ... and those touching its rows (for assembly)
         self.touching = np.flatnonzero(lay.owns(tail) | lay.owns(head))
-        self.springs = spring_stiffness(law.kn, law.kt, law.rotations)
+        self.springs = self.dim.springs(law.kn, law.kt, law.rotations)
         self.arm = network.arms(law.lever_arm)
         self._b_touching = self.kinematics(self.touching)
         self._b_owned = self._b_touching[np.searchsorted(self.touching, self.owned)]
@@ -137,7 +137,6 @@ class GlobalSystem:
         self._load_mine = (rows >= lay.dof_start) & (rows < lay.dof_end)
         self._load_rows = rows[self._load_mine] - lay.dof_start
         self._loads = {}
-        self._matrix = None
         self._ghosts = None
         self.prestress = None  # contact.prestress: granfem.model.prestress
         if law.prestress:
@@ -145,35 +144,28 @@ class GlobalSystem:
 
             self.prestress = Prestress.build(network, law.kn, law.rotations)
 
-    @property
-    def matrix(self) -> PETSc.Mat:
-        """The global stiffness matrix, assembled on first use (collective): this rank's
-        rows (:meth:`stiffness_rows`) handed to PETSc as they are
-        (``MatCreateMPIAIJWithSplitArrays``: no copy, no MatSetValues)."""
-        if self._matrix is None:
-            lay = self.layout
-            b, springs = self._with_prestress(self._b_touching, self.touching)
-            rows = self._row_product(b, springs, self.touching,
-                                     slice(lay.dof_start, lay.dof_end))
-            self._matrix = _aij_with_arrays(rows, lay, self.comm)
-            self._matrix.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        return self._matrix
+    def stiffness_rows(self) -> sp.csr_matrix:
+        """This rank's rows of the global stiffness matrix (sorted CSR, global columns),
+        from the contacts touching them: what the PETSc adapter hands to its matrix."""
+        lay = self.layout
+        b, springs = self._with_prestress(self._b_touching, self.touching)
+        return self._row_product(b, springs, self.touching, slice(lay.dof_start, lay.dof_end))
 
     # -- element algebra on a subset of contacts ---------------------------------------
     def kinematics(self, contacts: np.ndarray) -> np.ndarray:
-        """B matrices (granfem.model.element.kinematic_matrix) of the given contacts."""
+        """B matrices (granfem.model.dimension.Dimension.kinematic_matrix) of ``contacts``."""
         nw = self.network
-        return kinematic_matrix(nw.normal[contacts], nw.tangent[contacts], self.arm[contacts],
-                                self.law.rotations)
+        return self.dim.kinematic_matrix(nw.normal[contacts], nw.tangent[contacts],
+                                         self.arm[contacts], self.law.rotations)
 
     def affine_relative_displacement(self, alpha, contacts: np.ndarray) -> np.ndarray:
         nw = self.network
-        return affine_relative_displacement(alpha, nw.branch[contacts], nw.normal[contacts],
-                                            nw.tangent[contacts], self.arm[contacts],
-                                            self.law.rotations)
+        return self.dim.affine_relative_displacement(
+            alpha, nw.branch[contacts], nw.normal[contacts], nw.tangent[contacts],
+            self.arm[contacts], self.law.rotations)
 
     def contact_dofs(self, contacts: np.ndarray) -> np.ndarray:
-        """Global DOFs [tail dofs, head dofs] of each contact, shape (len, 2d)."""
+        """Global DOFs [tail dofs, head dofs] of each contact, shape (len, 2 ends x d)."""
         ends = self.network.contacts[contacts]
         return np.concatenate([self.layout.node_dofs(ends[:, 0]),
                                self.layout.node_dofs(ends[:, 1])], axis=1)
@@ -192,15 +184,15 @@ class GlobalSystem:
         contacts = np.flatnonzero((position[tail] >= 0) | (position[head] >= 0))
         b = self.kinematics(contacts)
         if average:  # the paper's K-bar, with or without prestress (docs/prestress.md)
-            lhs_b, lhs_springs = average_kinematics(len(contacts), self.law.kn, self.law.kt,
-                                                    self.network.mean_radius,
-                                                    self.law.rotations)
+            lhs_b, lhs_springs = self.dim.average_kinematics(
+                len(contacts), self.law.kn, self.law.kt, self.network.mean_radius,
+                self.law.rotations)
         else:
             lhs_b, lhs_springs = self._with_prestress(b, contacts)
         rows = self._row_product(lhs_b, lhs_springs, contacts,
                                  self.layout.node_dofs(nodes).ravel())
         ends = position[self.network.contacts[contacts]]  # among ``nodes``, -1 outside
-        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), 2 * d)
+        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), -1)
         inside = np.repeat(ends >= 0, d, axis=1)
         loads = np.empty((len(alphas), len(nodes) * d))
         for k, alpha in enumerate(alphas):
@@ -252,25 +244,20 @@ class GlobalSystem:
     def prestress_terms(self, alpha, field: np.ndarray | None) -> tuple[np.ndarray, float]:
         """The geometric parts of the stress (Eq. 2) and of the energy density (Eq. 5) of a
         field with ``contact.prestress`` (granfem.model.prestress), summed over ranks."""
-        d = self.layout.d
+        d, u = self.layout.d, self.dim.translation
         translations = None
         if field is not None:
             w = self.gather_contact_dofs(field)
-            translations = w[:, d:d + 2] - w[:, 0:2]
+            translations = w[:, d:][:, u] - w[:, u]
         g = self.prestress.frame_displacement(self.network, alpha, self.owned, translations)
         sigma, energy = self.prestress.stress_energy(self.network, self.owned, g)
         area = self.network.area
         return (self.comm.allreduce(sigma, op=MPI.SUM) / area,
                 self.comm.allreduce(energy, op=MPI.SUM) / area)
 
-    def affine_load(self, alpha) -> PETSc.Vec:
-        """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
-        vec = self.layout.create_vec()
-        vec.setArray(self.affine_load_array(alpha))
-        return vec
-
     def affine_load_array(self, alpha) -> np.ndarray:
-        """The owned rows of the affine load b (see :meth:`affine_load`); kept per alpha."""
+        """The owned rows of the affine load b = -sum_c T^cT K^c U^{alpha,c}
+        = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17); kept per alpha."""
         key = tuple(np.asarray(alpha, dtype=float).ravel())
         if key not in self._loads:
             force = self._affine_force(alpha, self.touching, self._b_touching)
@@ -279,37 +266,19 @@ class GlobalSystem:
                                            minlength=self.layout.n_local_dofs)
         return self._loads[key]
 
-    def generalised_force(self, alpha, field: np.ndarray) -> np.ndarray:
-        """b - K u on the owned DOFs: each particle's resultant force (and moment) under the
-        displacement gradient ``alpha`` with the fluctuations ``field`` (zero: equilibrium)."""
-        u = self.layout.wrap(field)
-        r = self.layout.create_vec()
-        self.matrix.mult(u, r)
-        out = self.affine_load_array(alpha) - r.getArray(readonly=True)
-        u.destroy()
-        r.destroy()
-        return out
-
     # -- contact quantities from a fluctuation field ------------------------------------
     def gather_contact_dofs(self, field: np.ndarray) -> np.ndarray:
-        """Fluctuation DOFs W (Eq. 12) of every owned contact, shape (len(owned), 2d)."""
-        vec = self.layout.wrap(field)
+        """Fluctuation DOFs W (Eq. 12) of every owned contact, shape (len(owned), 2 ends x d)."""
         if self._ghosts is None:
-            # the nodes the owned contacts touch, their DOFs gathered into one local vector
+            # the DOFs of the nodes the owned contacts touch, fetched from their owners
             ends = self.network.contacts[self.owned]
             nodes, inverse = np.unique(ends, return_inverse=True)
-            d = self.layout.d
             needed = self.layout.node_dofs(nodes).ravel()
             slots = self.layout.node_dofs(inverse.reshape(ends.shape).ravel()).reshape(
-                len(ends), 2 * d)
-            index = PETSc.IS().createGeneral(needed.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
-            local = PETSc.Vec().createSeq(len(needed), comm=PETSc.COMM_SELF)
-            self._ghosts = (PETSc.Scatter().create(vec, index, local, None), local, slots)
-            index.destroy()
-        scatter, local, inverse = self._ghosts
-        scatter.scatter(vec, local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
-        vec.destroy()
-        return local.getArray(readonly=True)[inverse]
+                len(ends), -1)
+            self._ghosts = (GhostExchange(self.layout, needed), slots)
+        exchange, slots = self._ghosts
+        return exchange.gather(field)[slots]
 
     def relative_displacement(self, alpha, field: np.ndarray | None) -> np.ndarray:
         """Delta = Delta^alpha + B W in contact coordinates for the owned contacts.
@@ -330,10 +299,5 @@ class GlobalSystem:
         return float(np.max(terms @ self.springs, initial=0.0))
 
     def destroy(self):
-        if self._matrix is not None:
-            self._matrix.destroy()
-            self._matrix = None
-        if self._ghosts is not None:
-            for obj in self._ghosts[:2]:
-                obj.destroy()
-            self._ghosts = None
+        """Nothing to release here (the PETSc adapter's objects are collective)."""
+        self._ghosts = None

@@ -1,0 +1,312 @@
+"""The dimension as data: the one place that says what d means (Eqs. 10-21 in d dimensions).
+
+The dimension of a packing is the number of columns of its centres, ``d = x.shape[1]``
+(granfem.packing.io.Packing.dim); the network and everything built on it ask the
+:class:`Dimension` of that d, and no other module spells 2 or 3 for it. A Dimension says
+
+- **what a node's DOFs are** (Eq. 12): ``d`` translations u_1..u_d, then, where a tangential
+  spring can turn the particles (k_t > 0), ``d (d - 1) / 2`` rotations (1 in 2D, 3 in 3D),
+  numbered dof = dofs_per_node * node + k;
+- **what the loadings are** (Eq. 18): displacement gradients alpha (alpha_mag = 1) that span
+  the ``d (d + 1) / 2`` strain components: ``K`` (alpha = I), ``G`` (a deviatoric one) and the
+  rest of a basis, and from their stresses and energies the moduli: K and G of Eq. 19 and
+  Eq. 9, the full stiffness in Voigt form and its isotropic projection;
+- **how an element maps node DOFs to contact displacements** (Eqs. 12-15): the contact frame
+  (normal n and tangents), the kinematic rows B of Delta_local = B W, the springs, the mean
+  field's relative displacement (Eqs. 16-17) and the orientation-averaged element (Eq. 22);
+- the counts the rigidity and Maxwell counts need (rigid translations, constraints per
+  contact) and the measure of a particle (the disk's area).
+
+The tables hold d = 2 (the paper) and d = 3 (6 DOFs per sphere, 6 strain components); the
+element maps are written for d = 2 only. :func:`of_packing` refuses any other dimension and a
+3D packing with a one-line InputError ("3D not yet supported") rather than wrong numbers.
+
+Moduli in d dimensions (isotropic: sigma = K tr(eps) I + 2 G dev(eps)):
+
+- stress-based (Eq. 19): K = tr(sigma^K) / (d tr(eps^K)), G = sigma^G : eps^G / (2 eps^G : eps^G);
+  with the loadings of Eq. 18 in 2D these are (s11 + s22)/4 and (s11 - s22)/-4;
+- energy-based (Eq. 9): Pi^K = K tr(eps^K)^2 / 2 and Pi^G = G eps^G : eps^G, i.e. Pi = M
+  eps_ij eps_ij with eps_ij eps_ij = 2 for both loadings in 2D;
+- isotropic projection (Mandel form, n = d (d + 1) / 2, J the volumetric projector):
+  K = <C, J> / d, G = <C, I - J> / (2 (n - 1));
+- uniform strain (Voigt, Eq. 21 in 2D): K = c k_n <l^2> / d^2,
+  G = c k_n (1 + (d / 2) k_t/k_n) <l^2> / (d (d + 2)), c the contacts per volume.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from granfem.errors import InputError
+
+SUPPORTED = (2,)          # dimensions whose element maps are written
+QUANTITIES = ("K", "G", "tensor")
+# d -> the loadings of Eq. 18 (alpha_mag = 1), in the order they are solved: K, G, then the
+# rest of a basis of the d (d + 1) / 2 strain components (the full tensor needs all of them)
+_LOADINGS = {
+    2: {"K": [[1.0, 0.0], [0.0, 1.0]],        # isotropic compression, tr eps = 2
+        "G": [[-1.0, 0.0], [0.0, 1.0]],       # pure shear, eps_11 - eps_22 = -2
+        "S": [[0.0, 0.5], [0.5, 0.0]]},       # eps_12 = 1/2 (engineering shear gamma_12 = 1)
+    3: {"K": np.eye(3).tolist(),
+        "G": [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]],
+        "G2": [[0.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]],
+        "S23": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.5, 0.0]],
+        "S13": [[0.0, 0.0, 0.5], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]],
+        "S12": [[0.0, 0.5, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0]]},
+}
+_UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """What the dimension ``d`` means for nodes, loadings, elements and moduli."""
+
+    d: int
+
+    def __post_init__(self):
+        if self.d not in _LOADINGS:
+            raise ValueError(f"no tables for dimension {self.d}; known: {tuple(_LOADINGS)}")
+
+    # -- nodes (Eq. 12) --------------------------------------------------------------------
+    @property
+    def translations(self) -> int:
+        """Translation DOFs of a node; also the rigid translations of a periodic assembly."""
+        return self.d
+
+    @property
+    def n_rotations(self) -> int:
+        """Rotation DOFs of a node with tangential springs: d (d - 1) / 2."""
+        return self.d * (self.d - 1) // 2
+
+    def dofs_per_node(self, rotations: bool) -> int:
+        """u_1..u_d, and the rotations where k_t > 0 can turn a particle."""
+        return self.d + (self.n_rotations if rotations else 0)
+
+    @property
+    def translation(self) -> slice:
+        """The translation DOFs within a node's DOFs."""
+        return slice(0, self.d)
+
+    @property
+    def rotation(self) -> slice:
+        """The rotation DOFs within a node's DOFs (empty without rotations)."""
+        return slice(self.d, self.d + self.n_rotations)
+
+    def constraints_per_contact(self, rotations: bool) -> int:
+        """Rows of B per contact: the normal, and the d - 1 tangential directions if k_t > 0."""
+        return 1 + (self.d - 1 if rotations else 0)
+
+    def ball_measure(self, radius) -> np.ndarray:
+        """Area of a disk (d = 2) or volume of a sphere (d = 3) of each radius."""
+        return _UNIT_BALL[self.d] * np.asarray(radius, dtype=float) ** self.d
+
+    # -- loadings (Eq. 18) and moduli (Eqs. 9, 19, 21) -------------------------------------------
+    @property
+    def n_strains(self) -> int:
+        """Independent strain components, d (d + 1) / 2."""
+        return self.d * (self.d + 1) // 2
+
+    @property
+    def loadings(self) -> dict:
+        """Loading name -> displacement gradient alpha (d x d)."""
+        return {name: np.array(alpha) for name, alpha in _LOADINGS[self.d].items()}
+
+    def loadings_for(self, quantities) -> tuple[str, ...]:
+        """The loadings to solve for the requested quantities: ``K`` alone needs one
+        right-hand side, ``G`` one, both two, ``tensor`` all d (d + 1) / 2."""
+        quantities = set(quantities)
+        if "tensor" in quantities:
+            return tuple(_LOADINGS[self.d])
+        return tuple(name for name in ("K", "G") if name in quantities)
+
+    def strain(self, name: str) -> np.ndarray:
+        """eps = sym(alpha) of a loading."""
+        alpha = self.loadings[name]
+        return 0.5 * (alpha + alpha.T)
+
+    @property
+    def voigt_pairs(self) -> tuple[tuple[int, int], ...]:
+        """Voigt order: the normal components (i, i), then the shear pairs (i < j)."""
+        normal = [(i, i) for i in range(self.d)]
+        shear = [(i, j) for i in range(self.d) for j in range(i + 1, self.d)]
+        if self.d == 3:  # the customary (23, 13, 12) order
+            shear = shear[::-1]
+        return tuple(normal + shear)
+
+    def voigt_stress(self, sigma: np.ndarray) -> np.ndarray:
+        """(s_ii..., sym s_ij...) of a d x d stress."""
+        return np.array([sigma[i, j] if i == j else 0.5 * (sigma[i, j] + sigma[j, i])
+                         for i, j in self.voigt_pairs])
+
+    def voigt_strain(self, eps: np.ndarray) -> np.ndarray:
+        """(e_ii..., 2 e_ij...) of a d x d strain (engineering shears)."""
+        return np.array([eps[i, j] if i == j else eps[i, j] + eps[j, i]
+                         for i, j in self.voigt_pairs])
+
+    def bulk_from_stress(self, sigma: np.ndarray) -> float:
+        """Eq. 19: K = tr(sigma^K) / (d tr(eps^K)) under the ``K`` loading."""
+        return float(np.trace(sigma) / (self.d * np.trace(self.strain("K"))))
+
+    def shear_from_stress(self, sigma: np.ndarray) -> float:
+        """Eq. 19: G = sigma^G : eps^G / (2 eps^G : eps^G) under the ``G`` loading."""
+        eps = self.strain("G")
+        return float(np.sum(sigma * eps) / (2.0 * np.sum(eps * eps)))
+
+    def bulk_from_energy(self, energy: float) -> float:
+        """Eq. 9: Pi^K = K tr(eps^K)^2 / 2."""
+        return energy / (0.5 * np.trace(self.strain("K")) ** 2)
+
+    def shear_from_energy(self, energy: float) -> float:
+        """Eq. 9: Pi^G = G eps^G : eps^G."""
+        eps = self.strain("G")
+        return energy / float(np.sum(eps * eps))
+
+    def stiffness_tensor(self, sigma: dict) -> np.ndarray:
+        """The stiffness in Voigt form, sigma_v = C eps_v, from the stresses of every loading:
+        C = [sigma_v^L] [eps_v^L]^-1 over the loadings L."""
+        names = list(_LOADINGS[self.d])
+        strains = np.column_stack([self.voigt_strain(self.strain(n)) for n in names])
+        stresses = np.column_stack([self.voigt_stress(sigma[n]) for n in names])
+        return stresses @ np.linalg.inv(strains)
+
+    def isotropic_projection(self, c_voigt: np.ndarray):
+        """Nearest isotropic tensor (K, G) in Mandel form and the relative distance to it.
+
+        In Mandel form (eps_m = (e_ii, sqrt2 e_ij)) the Frobenius norm is invariant under
+        rotation; C_iso = d K J + 2 G (I - J) with J the volumetric projector. The
+        anisotropy index ||C - C_iso|| / ||C|| is 0 for an isotropic assembly.
+        Returns (K, G, anisotropy)."""
+        n, d = self.n_strains, self.d
+        scale = np.ones(n)
+        scale[d:] = np.sqrt(2.0)
+        c = np.diag(scale) @ c_voigt @ np.diag(scale)
+        j = np.zeros((n, n))
+        j[:d, :d] = 1.0 / d
+        d_k = float(np.sum(c * j))
+        two_g = float(np.sum(c * (np.eye(n) - j))) / (n - 1)
+        c_iso = d_k * j + two_g * (np.eye(n) - j)
+        norm = np.linalg.norm(c)
+        anisotropy = float(np.linalg.norm(c - c_iso) / norm) if norm > 0 else 0.0
+        return d_k / d, two_g / 2.0, anisotropy
+
+    def uniform_strain(self, contacts_per_volume: float, mean_l2: float, kn: float,
+                       kt: float) -> tuple[float, float]:
+        """The uniform-strain (Voigt) K and G: Eq. 21 in 2D (module docstring)."""
+        d = self.d
+        bulk = kn * contacts_per_volume * mean_l2 / (d * d)
+        shear = (kn * contacts_per_volume * (1.0 + d / 2 * kt / kn)
+                 * mean_l2 / (d * (d + 2)))
+        return bulk, shear
+
+    # -- the element (Eqs. 12-17, 22): written for d = 2 ----------------------------------
+    def _element(self):
+        if self.d not in SUPPORTED:
+            raise NotImplementedError(f"the contact element is written for d in {SUPPORTED}")
+
+    def contact_frames(self, branch: np.ndarray):
+        """Unit normal n = l/|l|, tangent t (2D: (-n_2, n_1)) and length |l| of each branch."""
+        self._element()
+        length = np.linalg.norm(branch, axis=1)
+        normal = branch / length[:, None]
+        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+        return normal, tangent, length
+
+    def springs(self, kn: float, kt: float, rotations: bool) -> np.ndarray:
+        """diag(k_n, k_t...) of Eq. 4 in contact coordinates (only k_n without rotations)."""
+        return np.array([kn] + [kt] * (self.constraints_per_contact(rotations) - 1))
+
+    def kinematic_matrix(self, normal, tangent, arm, rotations: bool = True) -> np.ndarray:
+        """B of Delta_local = B W (Eqs. 12-14): shape (M, rows, 2 dofs_per_node).
+
+        In 2D, with W = [u^p, w^p, u^q, w^q], the rows are
+        [-n, 0, n, 0] (normal) and [-t, -a^p, t, -a^q] (tangential); without rotations
+        only B = [-n, n]."""
+        self._element()
+        m, d = len(normal), self.d
+        width = self.dofs_per_node(rotations)
+        b = np.zeros((m, self.constraints_per_contact(rotations), 2 * width))
+        b[:, 0, 0:d], b[:, 0, width:width + d] = -normal, normal
+        if rotations:
+            b[:, 1, 0:d], b[:, 1, width:width + d] = -tangent, tangent
+            b[:, 1, d], b[:, 1, width + d] = -arm[:, 0], -arm[:, 1]
+        return b
+
+    def to_cartesian(self, local: np.ndarray, normal, tangent) -> np.ndarray:
+        """Cartesian vectors of contact-frame components (M, rows): Delta_n n + Delta_t t."""
+        self._element()
+        out = local[:, :1] * normal
+        if local.shape[1] > 1:
+            out = out + local[:, 1:] * tangent
+        return out
+
+    def spin(self, alpha) -> np.ndarray:
+        """The mean field's rotation Omega-bar (Eq. 10): in 2D (alpha_21 - alpha_12) / 2."""
+        self._element()
+        alpha = np.asarray(alpha, dtype=float)
+        return np.array([0.5 * (alpha[1, 0] - alpha[0, 1])])
+
+    def affine_relative_displacement(self, alpha, branch, normal, tangent, arm,
+                                     rotations: bool = True) -> np.ndarray:
+        """Delta^alpha in contact coordinates, (M, rows): B U^{alpha,c} of Eqs. 16-17.
+
+        The mean field moves particle centres by alpha X and rotates every particle by
+        Omega-bar (Eq. 10). With X^q = X^p + l (wrap-around, Eq. 17) the result depends only
+        on the branch vector: Delta_n = n . (alpha l) and, in 2D,
+        Delta_t = t . (alpha l) - (a^p + a^q) Omega-bar."""
+        self._element()
+        alpha = np.asarray(alpha, dtype=float)
+        al = branch @ alpha.T
+        dn = np.einsum("mi,mi->m", normal, al)
+        if not rotations:
+            return dn[:, None]
+        dt = np.einsum("mi,mi->m", tangent, al) - arm.sum(axis=1) * self.spin(alpha)[0]
+        return np.column_stack([dn, dt])
+
+    def average_kinematics(self, m: int, kn: float, kt: float, mean_radius: float,
+                           rotations: bool):
+        """(B-bar, S-bar) with B-bar^T S-bar B-bar = K-bar of Eq. 22 for each of ``m``
+        contacts: rows u^q - u^p (each component, stiffness (k_n + k_t)/2, the orientation
+        average E(theta) = 1/(2 pi) in 2D) and, with rotations, w^p + w^q (stiffness
+        R-bar^2 k_t)."""
+        self._element()
+        d, width = self.d, self.dofs_per_node(rotations)
+        b = np.zeros((m, width, 2 * width))
+        for i in range(d):
+            b[:, i, i], b[:, i, width + i] = -1.0, 1.0
+        springs = [0.5 * (kn + kt)] * d
+        if rotations:
+            b[:, d, d] = b[:, d, width + d] = 1.0
+            springs.append(mean_radius**2 * kt)
+        return b, np.array(springs)
+
+    def average_element_matrix(self, kn: float, kt: float, mean_radius: float) -> np.ndarray:
+        """The orientation-averaged element matrix K-bar of Eq. 22 (with rotations)."""
+        b, springs = self.average_kinematics(1, kn, kt, mean_radius, True)
+        return np.einsum("ki,k,kj->ij", b[0], springs, b[0])
+
+
+def dimension(d: int) -> Dimension:
+    """The Dimension of ``d`` (cached: one object per d)."""
+    if d not in _CACHE:
+        _CACHE[d] = Dimension(int(d))
+    return _CACHE[d]
+
+
+_CACHE: dict = {}
+
+
+def of_packing(packing) -> Dimension:
+    """The packing's dimension, d = x.shape[1], if the model is written for it; otherwise a
+    one-line InputError naming the file and the field."""
+    d = packing.dim
+    if d == 3:
+        raise InputError(packing.source, "x", "3D not yet supported: centres of shape (N, 3) "
+                         "describe spheres, but the contact element and the loadings are "
+                         "written for disks, x of shape (N, 2)")
+    if d not in SUPPORTED:
+        raise InputError(packing.source, "x", f"centres of shape (N, d) with d in "
+                         f"{SUPPORTED}, got d = {d}")
+    return dimension(d)
