@@ -132,10 +132,11 @@ class RatioStudy:
         """The distributed system (kinematics of the contacts), built on first use: the
         assembly (no PETSc), or its PETSc adapter where the global solve runs."""
         if self._system is None:
-            if "global" in self.methods or self.scene["analysis"]["compare_exact"]:
-                from granfem.solvers.petsc import GlobalSystem as System  # the PETSc boundary
-            else:
-                from granfem.solvers.assembly import Assembly as System
+            with self.phases("imports"):  # PETSc starts here, only for the global solve
+                if "global" in self.methods or self.scene["analysis"]["compare_exact"]:
+                    from granfem.solvers.petsc import GlobalSystem as System
+                else:
+                    from granfem.solvers.assembly import Assembly as System
 
             t0 = time.perf_counter()
             with self.phases("system"):

@@ -57,6 +57,7 @@ _LOADINGS = {
         "S13": [[0.0, 0.0, 0.5], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]],
         "S12": [[0.0, 0.5, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0]]},
 }
+_PEBBLE_GAME = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
 _UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
 
 
@@ -94,6 +95,18 @@ class Dimension:
     def rotation(self) -> slice:
         """The rotation DOFs within a node's DOFs (empty without rotations)."""
         return slice(self.d, self.d + self.n_rotations)
+
+    @property
+    def rigid_motions(self) -> int:
+        """Rigid motions of a finite body: d translations and d (d - 1) / 2 rotations."""
+        return self.d + self.n_rotations
+
+    @property
+    def pebble_game(self) -> bool:
+        """Whether the periodic pebble game (granfem.model.rigidity) decides the generic
+        rigidity: in the plane for bars (Laman, Ross) and pinned bodies (Tay); in 3D bar
+        frameworks have no such count."""
+        return self.d in _PEBBLE_GAME
 
     def constraints_per_contact(self, rotations: bool) -> int:
         """Rows of B per contact: the normal, and the d - 1 tangential directions if k_t > 0."""

@@ -70,8 +70,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-UNBALANCED_L = 2  # trivial motions of a subnetwork winding round the torus: 2 translations
-BALANCED_L = 3    # ... of a finite (balanced) subnetwork: 2 translations and a rotation
+from granfem.model.dimension import dimension
+
+# the trivial motions l of a subnetwork: its translations if it winds round the torus, also
+# its rotations if it is finite (balanced): Dimension.translations and .rigid_motions
 UNBALANCED, INCONSISTENT, CONSISTENT = 0, 1, 2  # the balance of R and of R + e (_balance)
 
 
@@ -201,7 +203,7 @@ def _balance(u, v, gain_uv, reach, n, out, other, gains, local, phi, queue):
             fill[a] += 1
     seen = np.zeros(n, dtype=np.bool_)
     lu = local[u]
-    phi[lu, 0], phi[lu, 1] = 0, 0
+    phi[lu, :] = 0
     seen[lu] = True
     head, tail = 0, 1
     queue[0] = lu
@@ -212,19 +214,28 @@ def _balance(u, v, gain_uv, reach, n, out, other, gains, local, phi, queue):
             e = adj[z]
             p, q = local[other[e, 0]], local[other[e, 1]]
             b, sign = (q, 1) if p == a else (p, -1)
-            g0, g1 = phi[a, 0] + sign * gains[e, 0], phi[a, 1] + sign * gains[e, 1]
             if not seen[b]:
                 seen[b] = True
-                phi[b, 0], phi[b, 1] = g0, g1
+                for axis in range(gains.shape[1]):
+                    phi[b, axis] = phi[a, axis] + sign * gains[e, axis]
                 queue[tail] = b
                 tail += 1
-            elif phi[b, 0] != g0 or phi[b, 1] != g1:
+            elif not _closes(phi, a, b, sign, gains[e]):
                 return UNBALANCED  # a cycle of I[R] winds round the torus
     lv = local[v]
-    if seen[lv] and phi[lv, 0] - phi[lu, 0] == gain_uv[0] and \
-            phi[lv, 1] - phi[lu, 1] == gain_uv[1]:
+    if seen[lv] and _closes(phi, lu, lv, 1, gain_uv):
         return CONSISTENT
     return INCONSISTENT
+
+
+@numba.njit(cache=True)
+def _closes(phi, a, b, sign, gain):
+    """phi(b) = phi(a) + sign * gain in every periodic direction: the edge a -> b closes
+    its cycle without winding round the torus."""
+    for axis in range(gain.shape[0]):
+        if phi[b, axis] != phi[a, axis] + sign * gain[axis]:
+            return False
+    return True
 
 
 @numba.njit(cache=True)
@@ -247,12 +258,13 @@ def _merge(root, members, n):
 
 
 @numba.njit(cache=True)
-def _pebble_game(n_vertices, ends, gains, k, independent, pairs):
+def _pebble_game(n_vertices, ends, gains, k, trivial, independent, pairs):
     """Play the game over the edges in order; independent[e] is set for accepted edges.
     ``ends`` (m, 2) vertex pairs (tail p, head q), ``gains`` (m, 2) periodic images of q.
     ``pairs``: edges 2i and 2i + 1 are accepted together or not at all (the first is taken
     back if the second is dependent; no records are kept then, as a set recorded tight with
-    the first edge would not stay so). Returns the rank."""
+    the first edge would not stay so). ``trivial``: (l unbalanced, l balanced), the rigid
+    motions of a winding and of a finite subnetwork. Returns the rank."""
     peb = np.full(n_vertices, k, dtype=np.int64)
     out = np.full((n_vertices, k), -1, dtype=np.int64)
     mark = np.full(n_vertices, -1, dtype=np.int64)
@@ -260,7 +272,7 @@ def _pebble_game(n_vertices, ends, gains, k, independent, pairs):
     parent = np.empty(n_vertices, dtype=np.int64)
     stack = np.empty(n_vertices + 1, dtype=np.int64)
     local = np.empty(n_vertices, dtype=np.int64)
-    phi = np.zeros((n_vertices, 2), dtype=np.int64)
+    phi = np.zeros((n_vertices, gains.shape[1]), dtype=np.int64)
     queue = np.empty(n_vertices, dtype=np.int64)
     # Two records of sets found by failed searches, so that later edges inside them need no
     # search (the searches are what costs; an edge set only grows, so a record stays true):
@@ -272,7 +284,7 @@ def _pebble_game(n_vertices, ends, gains, k, independent, pairs):
     root = np.arange(n_vertices)
     block = np.full(n_vertices, -1, dtype=np.int64)
     blocks = np.zeros(1, dtype=np.int64)  # the last block id given
-    potential = np.zeros((n_vertices, 2), dtype=np.int64)
+    potential = np.zeros((n_vertices, gains.shape[1]), dtype=np.int64)
     stamp = 0
     rank = 0
     record = not pairs
@@ -281,8 +293,9 @@ def _pebble_game(n_vertices, ends, gains, k, independent, pairs):
         second = pairs and e % 2 == 1
         if second and not independent[e - 1]:
             continue  # the pair's first edge was dependent
-        accepted = _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack,
-                           local, phi, queue, root, block, blocks, potential, record, stamp)
+        accepted = _insert(e, u, v, k, trivial, gains, peb, out, ends, mark, reach, parent,
+                           stack, local, phi, queue, root, block, blocks, potential, record,
+                           stamp)
         stamp = accepted[1]
         if accepted[0]:
             independent[e] = True
@@ -299,18 +312,17 @@ def _pebble_game(n_vertices, ends, gains, k, independent, pairs):
 
 
 @numba.njit(cache=True)
-def _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack, local, phi, queue,
-            root, block, blocks, potential, record, stamp):
+def _insert(e, u, v, k, trivial, gains, peb, out, ends, mark, reach, parent, stack, local,
+            phi, queue, root, block, blocks, potential, record, stamp):
     """Try edge e = (u, v): (accepted, stamp). Steps 1 and 2 of the module docstring, with
     the records of tight sets and balanced blocks (read always, written if ``record``)."""
     if _find(root, u) == _find(root, v):
         return False, stamp  # both ends in one (k, 2)-tight set
-    if block[u] >= 0 and block[u] == block[v] and \
-            potential[v, 0] - potential[u, 0] == gains[e, 0] and \
-            potential[v, 1] - potential[u, 1] == gains[e, 1]:
+    unbalanced_l, balanced_l = trivial
+    if block[u] >= 0 and block[u] == block[v] and _closes(potential, u, v, 1, gains[e]):
         return False, stamp  # closes a balanced block without winding
-    # 1. three pebbles on u, v: the unbalanced count (l = 2) holds with e
-    while peb[u] + peb[v] < UNBALANCED_L + 1:
+    # 1. l + 1 pebbles on u, v: the unbalanced count holds with e
+    while peb[u] + peb[v] < unbalanced_l + 1:
         stamp += 1
         found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
         if not found:
@@ -318,7 +330,7 @@ def _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack, local
                 _merge(root, reach, n)  # reach[:n] is (k, 2)-tight
             return False, stamp
     # 2. a fourth pebble (no balanced count at stake), or else the balance of R + e
-    if peb[u] + peb[v] < BALANCED_L + 1:
+    if peb[u] + peb[v] < balanced_l + 1:
         stamp += 1
         found, n = _gather(u, v, peb, out, ends, stamp, mark, reach, parent, stack)
         if not found:
@@ -328,8 +340,7 @@ def _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack, local
                     blocks[0] += 1
                     for i in range(n):
                         block[reach[i]] = blocks[0]
-                        potential[reach[i], 0] = phi[i, 0]
-                        potential[reach[i], 1] = phi[i, 1]
+                        potential[reach[i], :] = phi[i, :]
                 return False, stamp
             if record:
                 _merge(root, reach, n)  # independent, and R + e is (k, 2)-tight
@@ -346,25 +357,34 @@ def _insert(e, u, v, k, gains, peb, out, ends, mark, reach, parent, stack, local
 def pebble_game(n_vertices: int, ends, gains, pebbles_per_vertex: int,
                 pairs: bool = False) -> np.ndarray:
     """Independent edges of a periodic gain graph under the fixed-torus count (module
-    docstring): a bool mask over the edges, ``k = pebbles_per_vertex`` (2 or 3). ``ends``
-    (m, 2) are vertex pairs (no loops), ``gains`` (m, 2) the integer periodic image of the
-    head (branch vector l = X^q + gain * box - X^p). Its sum is the rank. ``pairs``: edges
-    2i, 2i + 1 (a contact's two constraints) join together or not at all (greedy; slower, for
-    building networks)."""
+    docstring): a bool mask over the edges, ``k = pebbles_per_vertex`` (the translations of
+    a node for bars, all its DOFs for bodies: granfem.model.dimension). ``ends`` (m, 2) are
+    vertex pairs (no loops), ``gains`` (m, d) the integer periodic image of the head (branch
+    vector l = X^q + gain * box - X^p); d must be one whose generic count the pebble game
+    decides (Dimension.pebble_game). Its sum is the rank. ``pairs``: edges 2i, 2i + 1 (a
+    contact's two constraints) join together or not at all (greedy; slower, for building
+    networks)."""
     ends = np.ascontiguousarray(ends, dtype=np.int64).reshape(-1, 2)
-    gains = np.ascontiguousarray(gains, dtype=np.int64).reshape(-1, 2)
-    if len(gains) != len(ends):
-        raise ValueError(f"{len(ends)} edges but {len(gains)} gains")
+    gains = np.ascontiguousarray(gains, dtype=np.int64)
+    if gains.ndim != 2 or len(gains) != len(ends):
+        raise ValueError(f"{len(ends)} edges need gains of shape ({len(ends)}, d), got "
+                         f"{gains.shape}")
+    dim = dimension(gains.shape[1])
+    if not dim.pebble_game:
+        raise ValueError(f"no pebble game decides the generic rigidity in d = {dim.d}")
     if np.any(ends[:, 0] == ends[:, 1]):
         raise ValueError("the pebble game here takes no loops (a particle touching itself)")
     if len(ends) and (ends.min() < 0 or ends.max() >= n_vertices):
         raise ValueError("edge ends out of range")
-    if pebbles_per_vertex not in (2, 3):
-        raise ValueError(f"pebbles_per_vertex must be 2 or 3, got {pebbles_per_vertex}")
+    allowed = (dim.dofs_per_node(False), dim.dofs_per_node(True))
+    if pebbles_per_vertex not in allowed:
+        raise ValueError(f"pebbles_per_vertex must be one of {allowed}, got "
+                         f"{pebbles_per_vertex}")
     independent = np.zeros(len(ends), dtype=np.bool_)
     if pairs and len(ends) % 2:
         raise ValueError("pairs needs an even number of edges")
-    _pebble_game(int(n_vertices), ends, gains, int(pebbles_per_vertex), independent,
+    trivial = (dim.translations, dim.rigid_motions)
+    _pebble_game(int(n_vertices), ends, gains, int(pebbles_per_vertex), trivial, independent,
                  bool(pairs))
     return independent
 
@@ -382,9 +402,11 @@ def periodic_gains(network) -> np.ndarray:
 
 
 def count(network, rotations: bool) -> RigidityCount:
-    """The exact generic count of a network: bars (``rotations`` False: k_t = 0, 2 DOF per
-    particle, one constraint per contact) or pinned bodies (True: k_t > 0, 3 DOF, two)."""
-    k, per = (3, 2) if rotations else (2, 1)
+    """The exact generic count of a network: bars (``rotations`` False: k_t = 0, a node's
+    translations, one constraint per contact) or pinned bodies (True: k_t > 0, all its
+    DOFs, the constraints of a contact's B rows: granfem.model.dimension)."""
+    dim = network.dim
+    k, per = dim.dofs_per_node(rotations), dim.constraints_per_contact(rotations)
     # a random order (seeded: the count does not depend on it, the time does): rigid regions
     # then form late and at once, and most later edges fall inside a recorded tight set; in
     # the file's order or a spatial sweep they grow by accretion, each new particle costing a
@@ -394,10 +416,11 @@ def count(network, rotations: bool) -> RigidityCount:
     gains = np.repeat(periodic_gains(network)[order], per, axis=0)
     rank = int(pebble_game(network.n_nodes, ends, gains, k).sum())
     dofs, constraints = k * network.n_nodes, per * network.n_contacts
+    pinned = dim.translations  # the rigid translations of the periodic assembly
     return RigidityCount(pebbles_per_vertex=k, edges_per_contact=per, dofs=dofs,
-                         constraints=constraints, rank=rank, floppy_modes=dofs - 2 - rank,
+                         constraints=constraints, rank=rank, floppy_modes=dofs - pinned - rank,
                          self_stresses=constraints - rank,
-                         maxwell_floppy_modes=max(0, dofs - 2 - constraints))
+                         maxwell_floppy_modes=max(0, dofs - pinned - constraints))
 
 
 _COUNTS: dict = {}  # (contacts and gains digest, rotations) -> RigidityCount, per process

@@ -1,0 +1,138 @@
+"""The dimension as data (granfem.model.dimension): the tables of d = 2 and d = 3, the moduli
+relations that must reproduce Eqs. 18-19 in 2D, and the refusal of a 3D packing."""
+
+import numpy as np
+import pytest
+
+from granfem.errors import InputError
+from granfem.model.dimension import SUPPORTED, dimension
+from granfem.model.network import build_network
+from granfem.packing.io import Packing
+from granfem.packing.lattice import perturbed_lattice
+
+EPS = 100 * np.finfo(float).eps
+
+
+def isotropic_stress(d, bulk, shear, eps):
+    """sigma = K tr(eps) I + 2 G dev(eps)."""
+    tr = np.trace(eps)
+    return bulk * tr * np.eye(d) + 2 * shear * (eps - tr / d * np.eye(d))
+
+
+@pytest.mark.parametrize("d, dofs, dofs_kt0, strains", [(2, 3, 2, 3), (3, 6, 3, 6)])
+def test_node_dofs_and_strain_components(d, dofs, dofs_kt0, strains):
+    dim = dimension(d)
+    assert dim.dofs_per_node(True) == dofs and dim.dofs_per_node(False) == dofs_kt0
+    assert dim.n_strains == strains == len(dim.loadings)
+    assert dim.constraints_per_contact(False) == 1 and dim.constraints_per_contact(True) == d
+    # the loadings span every strain component (the full tensor needs them all)
+    basis = np.column_stack([dim.voigt_strain(dim.strain(n)) for n in dim.loadings])
+    assert np.linalg.matrix_rank(basis) == strains
+    assert dim.loadings_for(["K"]) == ("K",) and dim.loadings_for(["G", "K"]) == ("K", "G")
+    assert dim.loadings_for(["tensor"]) == tuple(dim.loadings)
+
+
+def test_plane_loadings_are_eq_18_and_moduli_eq_19():
+    """The 2D entry reproduces Eq. 18's loadings and Eq. 19's and Eq. 9's relations, to the
+    bit: K = (s11 + s22)/4, G = (s11 - s22)/-4, Pi = M eps:eps with eps:eps = 2."""
+    dim = dimension(2)
+    np.testing.assert_array_equal(dim.loadings["K"], np.eye(2))
+    np.testing.assert_array_equal(dim.loadings["G"], np.diag([-1.0, 1.0]))
+    np.testing.assert_array_equal(dim.loadings["S"], [[0.0, 0.5], [0.5, 0.0]])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        s = rng.normal(size=(2, 2))
+        assert dim.bulk_from_stress(s) == (s[0, 0] + s[1, 1]) / 4.0
+        assert dim.shear_from_stress(s) == (s[0, 0] - s[1, 1]) / -4.0
+        energy = float(rng.random())
+        assert dim.bulk_from_energy(energy) == energy / 2.0
+        assert dim.shear_from_energy(energy) == energy / 2.0
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_isotropic_tensor_gives_its_moduli(d):
+    """From the stresses of an isotropic material under every loading: Eq. 19 and the
+    energies give K and G, the Voigt tensor is isotropic and its projection returns K, G."""
+    dim, bulk, shear = dimension(d), 0.4751, 0.3021
+    sigma = {n: isotropic_stress(d, bulk, shear, dim.strain(n)) for n in dim.loadings}
+    assert dim.bulk_from_stress(sigma["K"]) == pytest.approx(bulk, rel=EPS)
+    assert dim.shear_from_stress(sigma["G"]) == pytest.approx(shear, rel=EPS)
+    energy = {n: 0.5 * float(np.sum(sigma[n] * dim.strain(n))) for n in ("K", "G")}
+    assert dim.bulk_from_energy(energy["K"]) == pytest.approx(bulk, rel=EPS)
+    assert dim.shear_from_energy(energy["G"]) == pytest.approx(shear, rel=EPS)
+    c = dim.stiffness_tensor(sigma)
+    k_proj, g_proj, anisotropy = dim.isotropic_projection(c)
+    assert (k_proj, g_proj) == pytest.approx((bulk, shear), rel=EPS)
+    assert anisotropy < EPS
+    # an anisotropic tensor is not isotropic, and its projection is the angle average
+    c_aniso = c.copy()
+    c_aniso[0, 0] *= 1.5
+    assert dim.isotropic_projection(c_aniso)[2] > 0.01
+
+
+def test_plane_tensor_is_the_voigt_columns_of_the_loadings():
+    """The 2D tensor: columns e11 = (K - G)/2, e22 = (K + G)/2, gamma_12 = S (the former
+    granfem.moduli.stiffness_tensor)."""
+    dim = dimension(2)
+    rng = np.random.default_rng(3)
+    sigma = {n: rng.normal(size=(2, 2)) for n in dim.loadings}
+    voigt = {n: np.array([s[0, 0], s[1, 1], 0.5 * (s[0, 1] + s[1, 0])]) for n, s in sigma.items()}
+    expected = np.column_stack([0.5 * (voigt["K"] - voigt["G"]), 0.5 * (voigt["K"] + voigt["G"]),
+                                voigt["S"]])
+    np.testing.assert_allclose(dim.stiffness_tensor(sigma), expected, rtol=0, atol=EPS)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_uniform_strain_is_the_voigt_average(d):
+    """Eq. 21's K and G are the isotropic projection of the affine stiffness
+    C_ijkl = c <l_i l_j l_k l_l (kn - kt) / l^2 + kt delta_ik l_j l_l> for isotropically
+    distributed branch vectors; checked here with many random unit branches."""
+    dim, kn, kt = dimension(d), 1.0, 0.3
+    rng = np.random.default_rng(1)
+    n = rng.normal(size=(200000, d))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    eye = np.eye(d)
+    c4 = (kn - kt) * np.einsum("mi,mj,mk,ml->ijkl", n, n, n, n) / len(n) \
+        + kt * np.einsum("ik,mj,ml->ijkl", eye, n, n) / len(n)
+    c4 = 0.5 * (c4 + c4.transpose(1, 0, 2, 3))  # sigma is symmetric,
+    c4 = 0.5 * (c4 + c4.transpose(0, 1, 3, 2))  # and only sym(alpha) strains a contact
+    pairs = dim.voigt_pairs
+    c = np.array([[c4[i, j, k, l] for k, l in pairs] for i, j in pairs])
+    bulk, shear, _ = dim.isotropic_projection(c)
+    k_voigt, g_voigt = dim.uniform_strain(1.0, 1.0, kn, kt)
+    assert bulk == pytest.approx(k_voigt, rel=1e-2) and shear == pytest.approx(g_voigt, rel=1e-2)
+    if d == 2:  # Eq. 21 exactly
+        assert (k_voigt, g_voigt) == (kn / 4.0, kn * (1.0 + kt / kn) / 8.0)
+
+
+def packing_3d() -> Packing:
+    """A simple cubic packing of touching spheres: x of shape (N, 3)."""
+    g = np.arange(3, dtype=float)
+    x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T + 0.5
+    index = {tuple(p.astype(int)): i for i, p in enumerate(x - 0.5)}
+    contacts, shift = [], []
+    for p, i in index.items():
+        for axis in range(3):
+            q = list(p)
+            q[axis] = (q[axis] + 1) % 3
+            contacts.append((i, index[tuple(q)]))
+            s = [0, 0, 0]
+            s[axis] = 1 if p[axis] == 2 else 0
+            shift.append(s)
+    return Packing(box=np.full(3, 3.0), x=x, r=np.full(len(x), 0.5), contacts=np.array(contacts),
+                   shift=np.array(shift), source="spheres.h5").validate()
+
+
+def test_3d_packing_is_refused_not_computed():
+    """A packing of spheres reads (the packing's dimension is data) but the model refuses it
+    with one line naming the file and the field, rather than wrong numbers."""
+    packing = packing_3d()
+    assert packing.dim == 3 and 3 not in SUPPORTED
+    with pytest.raises(InputError, match=r"spheres\.h5.*x.*3D not yet supported"):
+        build_network(packing)
+
+
+def test_plane_packing_has_dimension_two():
+    network = build_network(perturbed_lattice(4, 4, seed=0))
+    assert network.packing.dim == network.dim.d == 2
+    assert network.dim.dofs_per_node(True) == 3

@@ -1,0 +1,87 @@
+"""The PETSc boundary, tested as a user meets it: a run that needs no global solve never
+imports petsc4py (the assembly, the sub-assembly method and the moduli are numpy, scipy and
+mpi4py: granfem.solvers.assembly); a run with the global solve starts PETSc on first use,
+with the command line's PETSc options (granfem.solvers.petsc)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from helpers import write_scene
+from mpi4py import MPI
+
+# runs granfem's command line (python -m granfem) in a fresh interpreter, then says which
+# PETSc modules it loaded
+PROBE = ("import sys, runpy; sys.argv = ['granfem'] + sys.argv[1:]\n"
+         "try:\n    runpy.run_module('granfem', run_name='__main__')\n"
+         "except SystemExit as exc:\n    assert not exc.code, exc.code\n"
+         "print('loaded:', sorted(m for m in sys.modules if m.split('.')[0] == 'petsc4py'))")
+
+SCENE = """[packing]
+file = "packing.h5"
+[contact]
+kt_over_kn = [0.5]
+[analysis]
+methods = {methods}
+orders = [1, 2]
+compare_exact = {compare}
+[output]
+dir = "out"
+"""
+
+
+def serial_env() -> dict:
+    """The environment without the MPI launcher's variables (a singleton MPI process)."""
+    return {k: v for k, v in os.environ.items()
+            if not k.startswith(("OMPI_", "PMIX_", "ORTE_", "OPAL_"))}
+
+
+def probe(tmp_path, methods, compare=False, *petsc_args, launcher=()):
+    scene = write_scene(tmp_path, SCENE.format(methods=json.dumps(methods),
+                                               compare=str(compare).lower()))
+    env = serial_env()
+    if launcher:
+        env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+                   OMPI_MCA_rmaps_base_oversubscribe="1",
+                   OMPI_MCA_btl_vader_single_copy_mechanism="none")
+    out = subprocess.run([*launcher, sys.executable, "-c", PROBE, str(scene), *petsc_args],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert out.returncode == 0, out.stderr
+    loaded = [line for line in out.stdout.splitlines() if line.startswith("loaded:")]
+    meta = json.loads((tmp_path / "out" / "results.json").read_text())
+    return loaded, meta
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.parametrize("methods", [["mean_field"], ["mean_field", "mean_field_exact"],
+                                     ["subassembly"]], ids=lambda m: "+".join(m))
+def test_run_without_global_solve_never_imports_petsc4py(tmp_path, methods):
+    loaded, meta = probe(tmp_path, methods)
+    assert loaded == ["loaded: []"]
+    assert meta["metadata"]["petsc"] == "not loaded"
+    assert {r["method"] for r in meta["records"]} == set(methods)
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own 2-rank job")
+def test_subassembly_run_on_two_ranks_never_imports_petsc4py(tmp_path):
+    """Under MPI the other ranks' DOFs come through mpi4py (GhostExchange), not PETSc."""
+    loaded, meta = probe(tmp_path, ["subassembly"], False,
+                         launcher=("mpiexec", "-n", "2"))
+    assert loaded == ["loaded: []", "loaded: []"]
+    assert meta["metadata"]["ranks"] == 2
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+def test_global_solve_starts_petsc_with_the_command_line_options(tmp_path):
+    """The control: compare_exact needs the global solve, which starts PETSc lazily, and
+    the command line's options still reach its KSP."""
+    loaded, meta = probe(tmp_path, ["global", "subassembly"], True,
+                         "-granfem_global_ksp_type", "cg", "-granfem_global_pc_type", "gamg",
+                         "-granfem_global_ksp_rtol", "1e-12")
+    assert loaded and "petsc4py.PETSc" in loaded[0]
+    glob = [r for r in meta["records"] if r["method"] == "global"]
+    assert glob and all(r["solver"]["ksp_type"] == "cg" for r in glob)
+    assert meta["metadata"]["petsc"] != "not loaded"
+    assert meta["metadata"]["petsc_options"]["granfem_global_pc_type"] == "gamg"
