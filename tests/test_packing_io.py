@@ -42,7 +42,8 @@ def test_branch_vector_uses_the_periodic_image(tmp_path):
 
 @pytest.mark.parametrize("change, field, words", [
     ({"x": None}, "x", "required array"),
-    ({"x": np.ones((3, 3))}, "x", "shape"),
+    ({"x": np.ones(3)}, "x", "shape (N, d)"),
+    ({"x": np.ones((3, 3))}, "box", "d = x.shape[1]"),  # d = 3 centres in a 2D box
     ({"r": np.ones(2)}, "r", "shape"),
     ({"box": np.array([1.0, 2.0, 3.0])}, "box", "shape"),
     ({"shift": np.zeros((1, 2), int)}, "shift", "shape"),

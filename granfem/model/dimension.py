@@ -10,7 +10,9 @@ The dimension of a packing is the number of columns of its centres, ``d = x.shap
 - **what the loadings are** (Eq. 18): displacement gradients alpha (alpha_mag = 1) that span
   the ``d (d + 1) / 2`` strain components: ``K`` (alpha = I), ``G`` (a deviatoric one) and the
   rest of a basis, and from their stresses and energies the moduli: K and G of Eq. 19 and
-  Eq. 9, the full stiffness in Voigt form and its isotropic projection;
+  Eq. 9 (in 2D exactly the paper's), the full stiffness in Voigt form from all of them and
+  its isotropic projection (whose K is Eq. 19's in every d; its G averages every shear
+  direction, where Eq. 19's is that of the ``G`` loading: equal for an isotropic packing);
 - **how an element maps node DOFs to contact displacements** (Eqs. 12-15): the contact frame
   (normal n and tangents), the kinematic rows B of Delta_local = B W, the springs, the mean
   field's relative displacement (Eqs. 16-17) and the orientation-averaged element (Eq. 22);
@@ -226,6 +228,11 @@ class Dimension:
         normal = branch / length[:, None]
         tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
         return normal, tangent, length
+
+    def frame(self, normal, tangent) -> np.ndarray:
+        """The contact frame as rows [n; t...] per contact, shape (M, d, d)."""
+        self._element()
+        return np.stack([normal, tangent], axis=1)
 
     def springs(self, kn: float, kt: float, rotations: bool) -> np.ndarray:
         """diag(k_n, k_t...) of Eq. 4 in contact coordinates (only k_n without rotations)."""

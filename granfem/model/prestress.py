@@ -63,45 +63,50 @@ def initial_forces(network, kn: float, rotations: bool) -> tuple[np.ndarray, np.
 
 
 def frame_matrix(fn, ft, length) -> np.ndarray:
-    """S_g on (dl_n, dl_t) per contact, shape (M, 2, 2)."""
-    s = np.zeros((len(fn), 2, 2))
-    s[:, 0, 1] = s[:, 1, 0] = -ft / length
-    s[:, 1, 1] = -fn / length
+    """S_g on the frame components (dl_n, dl_t...) per contact, shape (M, d, d):
+    [[0, -ft^T/|l|], [-ft/|l|, -fn/|l| I]] with ``ft`` (M,) (2D) or (M, d - 1)."""
+    ft = np.asarray(ft, dtype=float).reshape(len(fn), -1)
+    size = ft.shape[1] + 1
+    s = np.zeros((len(fn), size, size))
+    s[:, 0, 1:] = -ft / length[:, None]
+    s[:, 1:, 0] = s[:, 0, 1:]
+    tangential = np.arange(1, size)
+    s[:, tangential, tangential] = (-fn / length)[:, None]
     return s
 
 
 def geometric_rows(dim, normal, tangent, fn, ft, length, rotations: bool):
-    """Rows G (M, 2, 2 ends x dofs) and weights w (M, 2) with K_g = sum_r w_r G_r^T G_r on
+    """Rows G (M, d, 2 ends x dofs) and weights w (M, d) with K_g = sum_r w_r G_r^T G_r on
     the element DOFs [u^p, (w^p), u^q, (w^q)] of the dimension ``dim``
-    (granfem.model.dimension), and Q (M, 2, 2): the rows are Q^T [r_n; r_t]."""
+    (granfem.model.dimension), and Q (M, d, d): the rows are Q^T [r_n; r_t...]."""
     weights, q = np.linalg.eigh(frame_matrix(fn, ft, length))
     width, u = dim.dofs_per_node(rotations), dim.translation
-    base = np.zeros((len(fn), 2, 2 * width))
-    base[:, 0, u], base[:, 0, width:][:, u] = -normal, normal
-    base[:, 1, u], base[:, 1, width:][:, u] = -tangent, tangent
+    frame = dim.frame(normal, tangent)
+    base = np.zeros((len(fn), frame.shape[1], 2 * width))
+    base[:, :, u], base[:, :, width:][:, :, u] = -frame, frame
     rows = np.einsum("mab,mai->mbi", q, base)  # Q^T [r_n; r_t]
     return rows, weights, q
 
 
-def affine_frame_displacement(alpha, branch, normal, tangent) -> np.ndarray:
-    """(n . alpha l, t . alpha l) per contact: the mean field's relative translation."""
+def affine_frame_displacement(alpha, branch, frame) -> np.ndarray:
+    """(n . alpha l, t . alpha l...) per contact (``frame`` of Dimension.frame): the mean
+    field's relative translation."""
     al = branch @ np.asarray(alpha, dtype=float).T
-    return np.column_stack([np.einsum("mi,mi->m", normal, al),
-                            np.einsum("mi,mi->m", tangent, al)])
+    return np.einsum("mri,mi->mr", frame, al)
 
 
 @dataclass
 class Prestress:
-    """The geometric stiffness of a system's contacts (built by GlobalSystem when
+    """The geometric stiffness of a system's contacts (built by the Assembly when
     ``law.prestress``): rows, weights and frame of every contact of the network, and its
     initial forces."""
 
     fn: np.ndarray          # (M,) initial normal force of every contact of the network
     ft: np.ndarray          # (M,) initial tangential force
     source: str
-    rows: np.ndarray        # (M, 2, 2 ends x dofs per node) geometric rows
-    weights: np.ndarray     # (M, 2)
-    q: np.ndarray           # (M, 2, 2) eigenvectors of S_g
+    rows: np.ndarray        # (M, d, 2 ends x dofs per node) geometric rows
+    weights: np.ndarray     # (M, d)
+    q: np.ndarray           # (M, d, d) eigenvectors of S_g
 
     @classmethod
     def build(cls, network, kn: float, rotations: bool) -> Prestress:
@@ -111,15 +116,12 @@ class Prestress:
         return cls(fn=fn, ft=ft, source=source, rows=rows, weights=weights, q=q)
 
     def frame_displacement(self, network, alpha, contacts, translations=None) -> np.ndarray:
-        """(dl_n, dl_t) of ``contacts``: the mean field's plus the fluctuations' relative
+        """(dl_n, dl_t...) of ``contacts``: the mean field's plus the fluctuations' relative
         translation ``translations`` (len(contacts), d) if given."""
-        g = affine_frame_displacement(alpha, network.branch[contacts], network.normal[contacts],
-                                      network.tangent[contacts])
+        frame = network.dim.frame(network.normal[contacts], network.tangent[contacts])
+        g = affine_frame_displacement(alpha, network.branch[contacts], frame)
         if translations is not None:
-            g = g + np.column_stack([np.einsum("mi,mi->m", network.normal[contacts],
-                                               translations),
-                                     np.einsum("mi,mi->m", network.tangent[contacts],
-                                               translations)])
+            g = g + np.einsum("mri,mi->mr", frame, translations)
         return g
 
     def affine_rows(self, network, alpha, contacts) -> np.ndarray:
@@ -129,9 +131,9 @@ class Prestress:
 
     def stress_energy(self, network, contacts, g) -> tuple[np.ndarray, float]:
         """The geometric part of Eq. 2 (sum df_g (x) l0, not yet over A) and of the energy
-        (1/2 sum g^T S_g g) of ``contacts`` with frame displacements ``g`` (M, 2)."""
+        (1/2 sum g^T S_g g) of ``contacts`` with frame displacements ``g`` (M, d)."""
         s = frame_matrix(self.fn[contacts], self.ft[contacts], network.length[contacts])
-        df = np.einsum("mab,mb->ma", s, g)  # (n, t) components of the force increment on p
-        force = df[:, :1] * network.normal[contacts] + df[:, 1:] * network.tangent[contacts]
+        df = np.einsum("mab,mb->ma", s, g)  # frame components of the force increment on p
+        force = network.dim.to_cartesian(df, network.normal[contacts], network.tangent[contacts])
         sigma = np.einsum("mi,mj->ij", force, network.branch[contacts])
         return sigma, 0.5 * float(np.sum(g * df))

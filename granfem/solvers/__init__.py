@@ -14,10 +14,8 @@ PETSC_COMMAND_LINE: list[str] = []  # argv[0] and the PETSc options, for petsc4p
 
 
 def petsc_command_line(args: list[str]) -> None:
-    """The command line PETSc will start with (``[argv0, -option, value, ...]``), set before
-    it starts: PETSc reads its options once, at initialisation."""
-    if "petsc4py.PETSc" in sys.modules:
-        raise RuntimeError("PETSc is already initialised; its command line comes too late")
+    """The command line PETSc will start with (``[argv0, -option, value, ...]``): PETSc reads
+    it once, when it starts (as petsc4py.init, it does nothing once PETSc runs)."""
     PETSC_COMMAND_LINE[:] = list(args)
 
 
