@@ -16,6 +16,7 @@ sub-assembly record of the run). The run's phases (granfem.timing) count every s
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -40,7 +41,7 @@ def clip_mechanism(moduli: Moduli, reference: Moduli) -> Moduli:
             return None
         return 0.0 if abs(value) <= ZERO_MODULUS * abs(ref) else value
 
-    return Moduli(K=clip(moduli.K, reference.K), G=clip(moduli.G, reference.G))
+    return replace(moduli, K=clip(moduli.K, reference.K), G=clip(moduli.G, reference.G))
 
 
 def prediction_flags(m: Moduli, reference: Moduli, exact: Moduli | None,
@@ -200,8 +201,8 @@ class RatioStudy:
         t0 = time.perf_counter()
         with self.phases("moduli"):
             m = self.reference.scaled(self.kn)
-            m = Moduli(K=m.K if "K" in self.loadings else None,
-                       G=m.G if "G" in self.loadings else None)
+            m = replace(m, K=m.K if "K" in self.loadings else None,
+                        G=m.G if "G" in self.loadings else None)
         return [moduli_record(self.ratio, "mean_field", m, time.perf_counter() - t0)]
 
     def mean_field_exact(self) -> list[dict]:

@@ -11,41 +11,45 @@ and S in 2D) the full stiffness tensor. Fields are numpy arrays of a rank's owne
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import dataclasses
+from dataclasses import dataclass, replace
 
 import numpy as np
 from mpi4py import MPI
 
+from granfem.model.dimension import Dimension
 from granfem.model.element import contact_forces
 
 
 @dataclass(frozen=True)
 class Moduli:
-    """Bulk and shear moduli and the Young's modulus and Poisson ratio of Eq. 20 (None
-    where the loading was not solved: Y and nu need both)."""
+    """Bulk and shear moduli and the Young's modulus and Poisson ratio of Eq. 20 in the
+    dimension ``dim`` (granfem.model.dimension; None where the loading was not solved: Y
+    and nu need both, and the dimension)."""
 
     K: float | None
     G: float | None
+    dim: Dimension | None = dataclasses.field(default=None, compare=False)
 
     @property
     def nu(self) -> float | None:
-        if self.K is None or self.G is None:
+        if self.K is None or self.G is None or self.dim is None:
             return None
-        return (self.K - self.G) / (self.K + self.G) if self.K + self.G != 0 else float("nan")
+        return self.dim.poisson_ratio(self.K, self.G)
 
     @property
     def Y(self) -> float | None:
-        if self.K is None or self.G is None:
+        if self.K is None or self.G is None or self.dim is None:
             return None
-        return 4 * self.K * self.G / (self.K + self.G) if self.K + self.G != 0 else 0.0
+        return self.dim.young_modulus(self.K, self.G)
 
     def scaled(self, factor: float) -> Moduli:
         """The moduli divided by ``factor`` (e.g. kn, for moduli in units of kn)."""
-        return Moduli(K=None if self.K is None else self.K / factor,
-                      G=None if self.G is None else self.G / factor)
+        return replace(self, K=None if self.K is None else self.K / factor,
+                       G=None if self.G is None else self.G / factor)
 
     def as_dict(self) -> dict:
-        return {**asdict(self), "nu": self.nu, "Y": self.Y}
+        return {"K": self.K, "G": self.G, "nu": self.nu, "Y": self.Y}
 
 
 def stress(system, delta: np.ndarray) -> np.ndarray:
@@ -67,20 +71,20 @@ def energy_density(system, delta: np.ndarray) -> float:
 def bulk_shear_from_stress(sigma: dict, dim) -> Moduli:
     """Eq. 19 for the loadings of Eq. 18 with alpha_mag = 1 (those of ``sigma``)."""
     return Moduli(K=dim.bulk_from_stress(sigma["K"]) if "K" in sigma else None,
-                  G=dim.shear_from_stress(sigma["G"]) if "G" in sigma else None)
+                  G=dim.shear_from_stress(sigma["G"]) if "G" in sigma else None, dim=dim)
 
 
 def bulk_shear_from_energy(energy: dict, dim) -> Moduli:
     """Eq. 9: Pi = M eps_ij eps_ij (in 2D eps_ij eps_ij = 2 for both loadings of Eq. 18)."""
     return Moduli(K=dim.bulk_from_energy(energy["K"]) if "K" in energy else None,
-                  G=dim.shear_from_energy(energy["G"]) if "G" in energy else None)
+                  G=dim.shear_from_energy(energy["G"]) if "G" in energy else None, dim=dim)
 
 
 def isotropic_projection(c_voigt: np.ndarray, dim):
     """Nearest isotropic tensor (K, G) and the relative distance to it (Mandel form,
     granfem.model.dimension.Dimension.isotropic_projection)."""
     bulk, shear, anisotropy = dim.isotropic_projection(c_voigt)
-    return Moduli(K=bulk, G=shear), anisotropy
+    return Moduli(K=bulk, G=shear, dim=dim), anisotropy
 
 
 def uniform_strain_isotropic(network, kn: float, kt: float) -> Moduli:
@@ -89,7 +93,7 @@ def uniform_strain_isotropic(network, kn: float, kt: float) -> Moduli:
     c_a = network.n_contacts / network.area
     mean_l2 = float(np.mean(network.length**2)) if network.n_contacts else 0.0
     bulk, shear = network.dim.uniform_strain(c_a, mean_l2, kn, kt)
-    return Moduli(K=bulk, G=shear)
+    return Moduli(K=bulk, G=shear, dim=network.dim)
 
 
 @dataclass

@@ -136,3 +136,18 @@ def test_plane_packing_has_dimension_two():
     network = build_network(perturbed_lattice(4, 4, seed=0))
     assert network.packing.dim == network.dim.d == 2
     assert network.dim.dofs_per_node(True) == 3
+
+
+def test_young_and_poisson_are_eq_20_in_2d_and_isotropic_elasticity_in_3d():
+    from granfem.moduli import Moduli
+
+    rng = np.random.default_rng(2)
+    for bulk, shear in rng.random((200, 2)) * 10.0 ** rng.uniform(-5, 5, (200, 2)):
+        plane = Moduli(bulk, shear, dimension(2))
+        assert plane.nu == (bulk - shear) / (bulk + shear)  # Eq. 20, to the bit
+        assert plane.Y == 4 * bulk * shear / (bulk + shear)
+        space = Moduli(bulk, shear, dimension(3))
+        assert space.nu == pytest.approx((3 * bulk - 2 * shear) / (2 * (3 * bulk + shear)),
+                                         rel=EPS)
+        assert space.Y == pytest.approx(9 * bulk * shear / (3 * bulk + shear), rel=EPS)
+    assert Moduli(1.0, None, dimension(2)).nu is None and Moduli(1.0, 2.0).Y is None

@@ -207,6 +207,18 @@ class Dimension:
         anisotropy = float(np.linalg.norm(c - c_iso) / norm) if norm > 0 else 0.0
         return d_k / d, two_g / 2.0, anisotropy
 
+    def poisson_ratio(self, bulk: float, shear: float) -> float:
+        """nu = (d K - 2 G) / ((d - 1) d K + 2 G): Eq. 20's (K - G)/(K + G) in 2D."""
+        d = self.d
+        below = (d - 1) * d * bulk + 2.0 * shear
+        return (d * bulk - 2.0 * shear) / below if below != 0 else float("nan")
+
+    def young_modulus(self, bulk: float, shear: float) -> float:
+        """Y = 2 G (1 + nu) = 2 d^2 K G / ((d - 1) d K + 2 G): Eq. 20's 4KG/(K + G) in 2D."""
+        d = self.d
+        below = (d - 1) * d * bulk + 2.0 * shear
+        return (2.0 * d * d) * bulk * shear / below if below != 0 else 0.0
+
     def uniform_strain(self, contacts_per_volume: float, mean_l2: float, kn: float,
                        kt: float) -> tuple[float, float]:
         """The uniform-strain (Voigt) K and G: Eq. 21 in 2D (module docstring)."""
