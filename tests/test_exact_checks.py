@@ -11,7 +11,7 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError, SolverError
-from granfem.methods import residual_status
+from granfem.methods.exact import residual_status
 from granfem.packing.io import read_packing, write_packing
 from granfem.solvers.global_solve import Solution
 from granfem.study import run
@@ -70,10 +70,10 @@ def test_section4_residual_above_tolerance_fails():
                         residual_moment={"K": 3.3}, residual_floor={"K": 1e-14},
                         floppy_modes=None)
     with pytest.raises(SolverError, match=r"equilibrium residual \(Section 4\) 3\.30e\+00"):
-        residual_status(solution, 1e-8, log=None, ratio=0.5)
+        residual_status(solution, 1e-8, log=None, label="0.5")
     ok = Solution(fields={"K": np.zeros(3)}, residual_force={"K": 1e-13},
                   residual_moment={"K": 1e-14}, residual_floor={"K": 1e-14}, floppy_modes=None)
-    assert residual_status(ok, 1e-8, log=None, ratio=0.5)["K"]["state"] == "ok"
+    assert residual_status(ok, 1e-8, log=None, label="0.5")["K"]["state"] == "ok"
 
 
 def scaled(directory: Path, factor: float) -> Path:
