@@ -51,7 +51,8 @@ def section4_residual(max_force, max_moment, sum_normal_force, loaded, mean_radi
 def residual(force, moment, normal_force, mean_radius) -> tuple[float, float]:
     """Section 4's (force ratio, moment ratio) of arrays held in one process."""
     force = np.asarray(force, dtype=np.float64)
-    force = force if force.ndim == 2 else force.reshape(len(force), -1)  # (n, d)
+    if force.ndim != 2:
+        raise ValueError(f"resultant forces of shape (n, d), got {force.shape}")
     moment = np.asarray(moment if moment is not None else np.zeros(0), dtype=np.float64).ravel()
     parts = residual_parts(force, moment, np.asarray(normal_force, dtype=np.float64).ravel())
     ratios = section4_residual(*parts, float(mean_radius))

@@ -65,7 +65,8 @@ def initial_forces(network, kn: float, rotations: bool) -> tuple[np.ndarray, np.
 def frame_matrix(fn, ft, length) -> np.ndarray:
     """S_g on the frame components (dl_n, dl_t...) per contact, shape (M, d, d):
     [[0, -ft^T/|l|], [-ft/|l|, -fn/|l| I]] with ``ft`` (M,) (2D) or (M, d - 1)."""
-    ft = np.asarray(ft, dtype=float).reshape(len(fn), -1)
+    ft = np.asarray(ft, dtype=float)
+    ft = ft[:, None] if ft.ndim == 1 else ft  # (M, d - 1)
     size = ft.shape[1] + 1
     s = np.zeros((len(fn), size, size))
     s[:, 0, 1:] = -ft / length[:, None]

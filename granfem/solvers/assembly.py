@@ -192,7 +192,7 @@ class Assembly:
         rows = self._row_product(lhs_b, lhs_springs, contacts,
                                  self.layout.node_dofs(nodes).ravel())
         ends = position[self.network.contacts[contacts]]  # among ``nodes``, -1 outside
-        slot = (ends[:, :, None] * d + np.arange(d)).reshape(len(contacts), -1)
+        slot = (ends[:, :, None] * d + np.arange(d)).reshape(ends.shape[0], ends.shape[1] * d)
         inside = np.repeat(ends >= 0, d, axis=1)
         loads = np.empty((len(alphas), len(nodes) * d))
         for k, alpha in enumerate(alphas):
@@ -275,7 +275,7 @@ class Assembly:
             nodes, inverse = np.unique(ends, return_inverse=True)
             needed = self.layout.node_dofs(nodes).ravel()
             slots = self.layout.node_dofs(inverse.reshape(ends.shape).ravel()).reshape(
-                len(ends), -1)
+                ends.shape[0], ends.shape[1] * self.layout.d)
             self._ghosts = (GhostExchange(self.layout, needed), slots)
         exchange, slots = self._ghosts
         return exchange.gather(field)[slots]
