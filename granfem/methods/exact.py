@@ -83,10 +83,9 @@ def pivot_warning(label, negative_pivots: int, prestressed: bool) -> str:
 
 def solve(study) -> Exact:
     """The exact response at the study's ratio, with its diagnostics (warned of)."""
-    from granfem.solvers.global_solve import solve_global
-
     an, log, label, kn = study.analysis, study.log, study.label, study.kn
-    system = study.system
+    system = study.system  # the PETSc adapter: PETSc starts there, timed as imports
+    from granfem.solvers.global_solve import solve_global
     study.matrix()
     solution = solve_global(system, loadings=study.loadings, pin_node=study.pinned,
                             options=study.scene["solver"]["options"],

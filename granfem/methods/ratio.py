@@ -96,7 +96,7 @@ class RatioStudy:
     def system(self):
         """The distributed system (kinematics of the contacts), built on first use: the
         assembly (no PETSc), or its PETSc adapter where the global matrix is needed."""
-        def build():
+        if "system" not in self.setup:
             with self.phases("imports"):  # PETSc starts here, only for the global matrix
                 if self.computes_exact or any("matrix" in m.needs
                                               for m in registry.registered()
@@ -104,6 +104,8 @@ class RatioStudy:
                     from granfem.solvers.petsc import GlobalSystem as System
                 else:
                     from granfem.solvers.assembly import Assembly as System
+
+        def build():
             self._system = System(self.network, self.law, self.comm)
 
         self._set_up("system", build, "system")
