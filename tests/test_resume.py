@@ -11,6 +11,7 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
+from granfem.output import folder
 from granfem.output.folder import field_file, field_stem, ratio_label
 from granfem.study import run
 
@@ -133,9 +134,14 @@ def test_fields_of_an_unfinished_row_are_removed_and_finished_ones_kept(shared_t
     path = write_scene(shared_tmp, scene_text(xdmf="true"))
     run(scenes.load(path), fresh=True)
     out = shared_tmp / "out"
-    stray = out / "subassembly_m2_local_kt0.5_particles.xdmf"  # an order that never finished
+    # an order that never finished: its field was claimed (listed in the run's manifest)
+    # and written, and the run stopped before its rows
+    stray = out / "subassembly_m2_local_kt0.5_particles.xdmf"
     if MPI.COMM_WORLD.Get_rank() == 0:
+        folder.lock(out)
+        folder.claim(out, [stray.name])
         stray.write_text("partial")
+        folder.release(out)
     MPI.COMM_WORLD.Barrier()
     run(scenes.load(path))
     assert not stray.exists()
