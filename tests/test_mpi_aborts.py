@@ -86,7 +86,8 @@ from granfem.errors import SolverError
 from granfem.model.network import build_network
 from granfem.packing.io import read_packing
 from granfem.solvers import global_solve
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.solvers.assembly import ContactLaw
+from granfem.solvers.petsc import GlobalSystem
 
 system = GlobalSystem(build_network(read_packing(sys.argv[1])), ContactLaw(1.0, 0.5),
                       MPI.COMM_WORLD)
