@@ -91,16 +91,17 @@ def scaled(directory: Path, factor: float) -> Path:
 def test_a_scale_double_precision_cannot_resolve_is_refused(shared_tmp, factor):
     """x, r and box scaled by 1e-150 gave K 0.4895, G 0.3617, a false mechanism and a force
     residual of 0.0; from about 1e-115 and 1e120 on the moduli are wrong: refused, naming
-    the file and the field."""
+    the file and the field (the mean radius, granfem.model.network.LENGTH_SCALE; lengths
+    above 1e100 already at reading, granfem.packing.io.LENGTH_LIMIT)."""
     path = scene_file(shared_tmp, packing=scaled(shared_tmp, factor))
-    with pytest.raises(InputError, match=r"scaled_.*field 'r': a mean radius in"):
+    with pytest.raises(InputError, match=r"scaled_.*field '(r|x|box)'"):
         run(scenes.load(path), fresh=True)
 
 
-@pytest.mark.parametrize("factor", [1e-100, 1e50, 1e100])
+@pytest.mark.parametrize("factor", [1e-100, 1e50])
 def test_scaled_packings_within_the_range_give_the_same_moduli(shared_tmp, factor):
-    """What held must keep holding: packings scaled by 1e-100 to 1e50 (and 1e100) give the
-    moduli of the unscaled packing."""
+    """What held must keep holding: packings scaled by 1e-100 to 1e50 give the moduli of
+    the unscaled packing."""
     path = scene_file(shared_tmp, packing=scaled(shared_tmp, factor), ratios="[0.5]")
     records = run(scenes.load(path), fresh=True)
     for rec in (r for r in records if r["method"] == "global"):

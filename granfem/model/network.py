@@ -23,7 +23,8 @@ from granfem.packing.io import Packing
 # measured on the 2,000-disk G408 packing at k_t/k_n = 0.5 (x, r, box scaled), the moduli
 # are those of the unscaled packing for mean radii from 5e-111 to 5e109 and wrong, with a
 # failed residual check, from 5e-116 and 5e119 on (MUMPS takes the rotation pivots for
-# null ones): five decades of margin on either side.
+# null ones): five decades of margin on either side. (Reading already refuses lengths
+# above granfem.packing.io.LENGTH_LIMIT = 1e100, whose squares must stay finite.)
 LENGTH_SCALE = (1e-105, 1e105)
 
 

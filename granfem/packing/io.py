@@ -267,13 +267,13 @@ class Header:
                              f"{sorted(self.arrays)})")
         shape = {name: self.arrays[name][0] for name in REQUIRED + OPTIONAL
                  if name in self.arrays}
-        n = shape["x"][0] if len(shape["x"]) == 2 else None
+        n, d = shape["x"] if len(shape["x"]) == 2 else (None, None)  # d: the dimension
         m = shape["contacts"][0] if len(shape["contacts"]) == 2 else (
             0 if shape["contacts"] == (0,) else None)  # an empty (0,) array: no contacts
-        expected = {"box": ((2,), "(2,)"), "x": ((n, 2), "(N, 2)"),
+        expected = {"box": ((d,), f"(d,) with d = x.shape[1] = {d}"), "x": ((n, d), "(N, d)"),
                     "r": ((n,), f"(N,) with N = len(x) = {n}"),
                     "contacts": ((m, 2), "(M, 2)"),
-                    "shift": ((m, 2), f"(M, 2) with M = len(contacts) = {m}"),
+                    "shift": ((m, d), f"(M, d) with M = len(contacts) = {m}, d = {d}"),
                     "fn": ((m,), f"(M,) = ({m},)"), "ft": ((m,), f"(M,) = ({m},)"),
                     "filter_keep": ((m,), f"(M,) = ({m},)")}
         for name in ("box", "x", "r", "contacts", "shift") + OPTIONAL:
