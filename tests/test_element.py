@@ -14,6 +14,8 @@ contact_frames = PLANE.contact_frames
 kinematic_matrix = PLANE.kinematic_matrix
 spring_stiffness = PLANE.springs
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 EPS = 100 * np.finfo(float).eps
 
 

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 PACKAGE = Path(__file__).resolve().parents[1] / "granfem"
 # petsc4py is imported only by the PETSc adapter (which initialises PETSc with the command
 # line's options; granfem.solvers.global_solve takes PETSc from it) and by the paper's

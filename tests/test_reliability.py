@@ -26,7 +26,6 @@ from granfem.solvers.petsc import GlobalSystem
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own processes")
 
 SCENE = """
 [packing]
@@ -279,7 +278,7 @@ def mpiexec(*args, cwd, timeout=120):
                           cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-@SERIAL
+@pytest.mark.serial
 @pytest.mark.parametrize("case, expected", [
     ("output_through_a_file", "output.dir"),
     ("bad_scene", "contact.kn"),
