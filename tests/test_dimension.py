@@ -10,6 +10,7 @@ from granfem.model.network import build_network
 from granfem.packing.io import Packing
 from granfem.packing.lattice import perturbed_lattice
 
+pytestmark = pytest.mark.serial  # numpy checks: no collective code
 EPS = 100 * np.finfo(float).eps
 
 

@@ -10,7 +10,6 @@ import sys
 
 import pytest
 from helpers import write_scene
-from mpi4py import MPI
 
 # runs granfem's command line (python -m granfem) in a fresh interpreter, then says which
 # PETSc modules it loaded
@@ -54,7 +53,7 @@ def probe(tmp_path, methods, compare=False, *petsc_args, launcher=()):
     return loaded, meta
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 @pytest.mark.parametrize("methods", [["mean_field"], ["mean_field", "mean_field_exact"],
                                      ["subassembly"]], ids=lambda m: "+".join(m))
 def test_run_without_global_solve_never_imports_petsc4py(tmp_path, methods):
@@ -64,7 +63,7 @@ def test_run_without_global_solve_never_imports_petsc4py(tmp_path, methods):
     assert {r["method"] for r in meta["records"]} == set(methods)
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own 2-rank job")
+@pytest.mark.serial
 def test_subassembly_run_on_two_ranks_never_imports_petsc4py(tmp_path):
     """Under MPI the other ranks' DOFs come through mpi4py (GhostExchange), not PETSc."""
     loaded, meta = probe(tmp_path, ["subassembly"], False,
@@ -73,7 +72,7 @@ def test_subassembly_run_on_two_ranks_never_imports_petsc4py(tmp_path):
     assert meta["metadata"]["ranks"] == 2
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_global_solve_starts_petsc_with_the_command_line_options(tmp_path):
     """The control: compare_exact needs the global solve, which starts PETSc lazily, and
     the command line's options still reach its KSP."""
