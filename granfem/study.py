@@ -28,7 +28,6 @@ from granfem import resources
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy, computes_exact, registry
-from granfem.model.loadings import loadings_for
 from granfem.model.network import network_of
 from granfem.output import folder
 from granfem.output.results import atomic_write, record_key, write_csv, write_results
@@ -170,10 +169,11 @@ def missing_rows(scene: dict, ratio: float, done: set[tuple]) -> dict[str, list[
     return out
 
 
-def modelled(scene: dict) -> dict:
+def modelled(scene: dict, dim) -> dict:
     """What this scene models and what it skips, and why (for the log and results.json)."""
     an = scene["analysis"]
-    out = {"methods": list(an["methods"]), "loadings": list(loadings_for(an["quantities"]))}
+    out = {"methods": list(an["methods"]),
+           "loadings": list(dim.loadings_for(an["quantities"]))}  # the network's dimension
     for method in registry.registered():
         if method.modelled is not None:
             out.update(method.modelled(scene))
@@ -187,11 +187,11 @@ def metadata(scene, network, comm, log, key, phases) -> dict:
     for name in ("scipy", "meshio", "h5py", "numba"):  # those this run loaded
         module = sys.modules.get(name)
         versions[name] = getattr(module, "__version__", None) if module else "not loaded"
-    from granfem.solvers.global_solve import petsc_metadata  # the PETSc boundary
+    from granfem.solvers import backend_metadata  # PETSc's, if the global solve loaded it
 
-    return {**versions, **petsc_metadata(), "ranks": comm.Get_size(),
+    return {**versions, **backend_metadata(), "ranks": comm.Get_size(),
             "threading": threading_metadata(),
-            "scene_fingerprint": key, "modelled": modelled(scene),
+            "scene_fingerprint": key, "modelled": modelled(scene, network.dim),
             "packing": {"file": network.packing.source, "attrs": network.packing.attrs,
                         **network.statistics()},
             "timing": phases.report(), "warnings": log.warnings}
@@ -289,7 +289,7 @@ def introduce(log, network, scene):
     if scene["packing"]["filter"]:
         removed = stats["filtering"]["removed_contacts"]
         log("  filtering removed contacts: " + ", ".join(f"{k} {v}" for k, v in removed.items()))
-    for what, value in modelled(scene).items():
+    for what, value in modelled(scene, network.dim).items():
         log(f"  {what}: {value}")
 
 

@@ -10,9 +10,9 @@ Both predictors are reported; for the exact field they agree (Eq. 9 with Eq. 19)
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from granfem.errors import InputError
+from granfem.errors import InputError, SolverError, collective
 from granfem.keys import Key
 from granfem.methods.registry import PREDICTORS, Axis, Method, predicted, register
 from granfem.moduli import Moduli
@@ -37,13 +37,14 @@ def clip_mechanism(moduli: Moduli, reference: Moduli) -> Moduli:
             return None
         return 0.0 if abs(value) <= ZERO_MODULUS * abs(ref) else value
 
-    return Moduli(K=clip(moduli.K, reference.K), G=clip(moduli.G, reference.G))
+    return replace(moduli, K=clip(moduli.K, reference.K), G=clip(moduli.G, reference.G))
 
 
 def residual_status(solution, tol, log, label) -> dict:
     """Each loading's equilibrium residual against the tolerance and its round-off floor
     (granfem.solvers.global_solve.equilibrium_residual): ``ok``, ``round-off limited``
-    (within 10x the floor, warned of) or ``above tolerance`` (warned of)."""
+    (within 10x the floor, warned of); above both, the field is not an equilibrium and the
+    run fails (SolverError: no row is written for it)."""
     status = {}
     for name in solution.fields:
         floor = solution.residual_floor[name]
@@ -56,9 +57,10 @@ def residual_status(solution, tol, log, label) -> dict:
                      f"{tol:g}, at the double-precision floor {floor:.2e}: the contact terms "
                      f"that cancel in a resultant are far larger than the forces")
         else:
-            state = "above tolerance"
-            log.warn(f"kt/kn = {label}, loading {name}: equilibrium residual {worst:.2e} > "
-                     f"{tol:g} (round-off floor {floor:.2e}); check the solver options")
+            raise collective(SolverError(
+                f"kt/kn = {label}, loading {name}: the global solve's equilibrium residual "
+                f"(Section 4) {worst:.2e} > analysis.residual_tol = {tol:g} (round-off floor "
+                f"{floor:.2e}): the field is not an equilibrium; check the solver options"))
         status[name] = {"state": state, "residual_force": solution.residual_force[name],
                         "residual_moment": solution.residual_moment[name], "floor": floor}
     return status
@@ -83,14 +85,14 @@ def solve(study) -> Exact:
     """The exact response at the study's ratio, with its diagnostics (warned of)."""
     from granfem.errors import agreed
     from granfem.scene import petsc_options
-    from granfem.solvers.global_solve import solve_global
 
     an, log, label, kn = study.analysis, study.log, study.label, study.kn
-    system = study.system
+    system = study.system  # the PETSc adapter: PETSc starts there, timed as imports
+    from granfem.solvers.global_solve import solve_global
     study.matrix()
     options = agreed(study.comm, petsc_options, study.scene, root=0)  # viewer files ready
     solution = solve_global(system, loadings=study.loadings, pin_node=study.pinned,
-                            options=options)
+                            options=options, residual_tol=an["residual_tol"])
     if solution.unused_options:  # as -options_left says: misspelled, or never reached
         message = (f"scene [solver] options never used by PETSc: "
                    f"{', '.join(solution.unused_options)}")
@@ -101,7 +103,7 @@ def solve(study) -> Exact:
     t0 = time.perf_counter()
     response = study.evaluate(solution.fields)
     moduli_s = time.perf_counter() - t0
-    maxwell = study.network.maxwell_floppy_modes(system.layout.d)
+    maxwell = study.network.maxwell_floppy_modes(study.law.rotations)
     # the exact generic count (granfem.model.rigidity, numba): where a mechanism shows
     # (null pivots, or Maxwell's count > 0) or analysis.diagnostics asks for it
     exact_floppy = None

@@ -3,14 +3,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from granfem.methods.registry import Method, register
-from granfem.moduli import Moduli
 
 
 def compute(study, rows):
     m = study.reference.scaled(study.kn)
-    m = Moduli(K=m.K if "K" in study.loadings else None,
-               G=m.G if "G" in study.loadings else None)
+    m = replace(m, K=m.K if "K" in study.loadings else None,
+                G=m.G if "G" in study.loadings else None)
     yield [study.record("mean_field", row, m) for row in rows]
 
 

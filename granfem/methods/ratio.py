@@ -22,7 +22,6 @@ import numpy as np
 
 from granfem.methods import registry
 from granfem.model.element import contact_forces
-from granfem.model.loadings import LOADINGS, loadings_for
 from granfem.moduli import Moduli, evaluate, uniform_strain_isotropic
 from granfem.output.folder import field_stem, ratio_label
 
@@ -64,13 +63,13 @@ class RatioStudy:
     kernels_loaded = False  # the native kernels are loaded once per process
 
     def __init__(self, scene, network, ratio, pinned, comm, log, out_dir, phases):
-        from granfem.solvers.system import ContactLaw  # the PETSc boundary, loaded on use
+        from granfem.solvers.assembly import ContactLaw
 
         self.scene, self.network, self.ratio, self.pinned = scene, network, ratio, pinned
         self.comm, self.log, self.out_dir, self.phases = comm, log, out_dir, phases
         self.label = ratio_label(ratio)  # the ratio as the log and file names show it
         self.analysis, self.kn = scene["analysis"], scene["contact"]["kn"]
-        self.loadings = loadings_for(self.analysis["quantities"])
+        self.loadings = network.dim.loadings_for(self.analysis["quantities"])
         self.law = ContactLaw(kn=self.kn, kt=ratio * self.kn,
                               lever_arm=scene["contact"]["lever_arm"],
                               prestress=scene["contact"]["prestress"])
@@ -95,11 +94,19 @@ class RatioStudy:
 
     @property
     def system(self):
-        """The distributed system (kinematics of the contacts), built on first use."""
-        def build():
-            from granfem.solvers.system import GlobalSystem
+        """The distributed system (kinematics of the contacts), built on first use: the
+        assembly (no PETSc), or its PETSc adapter where the global matrix is needed."""
+        if "system" not in self.setup:
+            with self.phases("imports"):  # PETSc starts here, only for the global matrix
+                if self.computes_exact or any("matrix" in m.needs
+                                              for m in registry.registered()
+                                              if m.name in self.analysis["methods"]):
+                    from granfem.solvers.petsc import GlobalSystem as System
+                else:
+                    from granfem.solvers.assembly import Assembly as System
 
-            self._system = GlobalSystem(self.network, self.law, self.comm)
+        def build():
+            self._system = System(self.network, self.law, self.comm)
 
         self._set_up("system", build, "system")
         return self._system
@@ -191,7 +198,8 @@ class RatioStudy:
         with self.phases("output"):
             system = self.system
             forces = {k: contact_forces(system.springs,
-                                        system.relative_displacement(LOADINGS[k], f))
+                                        system.relative_displacement(
+                                            self.network.dim.loadings[k], f))
                       for k, f in fields.items()}
             write_fields(self.out_dir / f"{stem}.xdmf", system, fields, forces, point_data)
         return stem

@@ -60,23 +60,29 @@ class Packing:
     def n_contacts(self) -> int:
         return len(self.contacts)
 
+    @property
+    def dim(self) -> int:
+        """The dimension d: the columns of the centres x (N, d)."""
+        return int(np.shape(self.x)[1])
+
     def branch(self) -> np.ndarray:
-        """Branch vectors l = x[q] + shift * box - x[p], shape (M, 2)."""
+        """Branch vectors l = x[q] + shift * box - x[p], shape (M, d)."""
         p, q = self.contacts.T
         return self.x[q] + self.shift * self.box - self.x[p]
 
     def validate(self) -> Packing:
         """Check shapes, values and the contact list; raise InputError naming the field."""
         src = self.source
-        box = _float_array(src, "box", self.box, (2,))
-        x = _float_array(src, "x", self.x, (None, 2))
+        x = _float_array(src, "x", self.x, (None, None), shape_text="(N, d)")
+        d = x.shape[1]
+        box = _float_array(src, "box", self.box, (d,), shape_text="(d,) with d = x.shape[1]")
         n = len(x)
         r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
         contacts = _int_array(src, "contacts", self.contacts, (None, 2))
         m = len(contacts)
         shift = _int_array(src, "shift", self.shift, (m,),
-                           shape_text="(M, 2) with M = len(contacts)",
-                           ncols=2)
+                           shape_text="(M, d) with M = len(contacts), d = x.shape[1]",
+                           ncols=d)
         if np.any(box <= 0):
             raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
         if n == 0:
@@ -261,13 +267,13 @@ class Header:
                              f"{sorted(self.arrays)})")
         shape = {name: self.arrays[name][0] for name in REQUIRED + OPTIONAL
                  if name in self.arrays}
-        n = shape["x"][0] if len(shape["x"]) == 2 else None
+        n, d = shape["x"] if len(shape["x"]) == 2 else (None, None)  # d: the dimension
         m = shape["contacts"][0] if len(shape["contacts"]) == 2 else (
             0 if shape["contacts"] == (0,) else None)  # an empty (0,) array: no contacts
-        expected = {"box": ((2,), "(2,)"), "x": ((n, 2), "(N, 2)"),
+        expected = {"box": ((d,), f"(d,) with d = x.shape[1] = {d}"), "x": ((n, d), "(N, d)"),
                     "r": ((n,), f"(N,) with N = len(x) = {n}"),
                     "contacts": ((m, 2), "(M, 2)"),
-                    "shift": ((m, 2), f"(M, 2) with M = len(contacts) = {m}"),
+                    "shift": ((m, d), f"(M, d) with M = len(contacts) = {m}, d = {d}"),
                     "fn": ((m,), f"(M,) = ({m},)"), "ft": ((m,), f"(M,) = ({m},)"),
                     "filter_keep": ((m,), f"(M,) = ({m},)")}
         for name in ("box", "x", "r", "contacts", "shift") + OPTIONAL:
