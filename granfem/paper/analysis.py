@@ -240,14 +240,15 @@ def _rebuilt_patch(paper_scene, order: int, kt: float, centre: int) -> dict:
 
     from granfem.model.neighbourhood import hop_sets
     from granfem.paper.packings import network as network_of
-    from granfem.solvers.system import ContactLaw, GlobalSystem
+    from granfem.solvers.assembly import Assembly, ContactLaw
 
     scene = paper_scene.load()
     nw = network_of(str(paper_scene.packing_file), bool(scene["packing"]["filter"]))
     law = ContactLaw(kn=scene["contact"]["kn"], kt=kt * scene["contact"]["kn"],
                      lever_arm=scene["contact"]["lever_arm"])
-    system = GlobalSystem(nw, law, MPI.COMM_SELF)
+    system = Assembly(nw, law, MPI.COMM_SELF)  # K's rows, no PETSc
     d = system.layout.d
+    u, w = system.dim.translation, system.dim.rotation
     indptr, indices = nw.node_graph
     inner = np.sort(hop_sets(indptr, indices, [centre], order).members(0))
     rows, _ = system.rows_and_loads(inner, [])
@@ -283,14 +284,15 @@ def _rebuilt_patch(paper_scene, order: int, kt: float, centre: int) -> dict:
                                                      field[head[touching]]], axis=1))
     energy = system.springs[None, :] * rel**2
     rbar = nw.mean_radius
-    rot = float(np.sum((rbar * mode[:, 2]) ** 2)) if d == 3 else 0.0
+    rot = float(np.sum((rbar * mode[:, w]) ** 2))
     return {"order": order, "kt_over_kn": kt, "centre": centre, "N": len(inner),
             "inner": inner, "nodes": nodes, "contacts": nw.contacts[touching],
             "position": {int(k): v for k, v in pos.items()}, "radius": nw.radius,
-            "mode": mode, "lambda_min": float(lam[0]), "lambda_max": float(lam[-1]),
+            "displacement": mode[:, u], "rotation": mode[:, w],
+            "lambda_min": float(lam[0]), "lambda_max": float(lam[-1]),
             "condition": float(lam[-1] / lam[0]) if lam[0] > 0 else float("inf"),
             "singular": not lam[0] * SINGULAR_CONDITION > lam[-1],
-            "rotation_share": rot / float(np.sum(mode[:, :2] ** 2) + rot),
+            "rotation_share": rot / float(np.sum(mode[:, u] ** 2) + rot),
             # of a (numerically) null mode the energy is round-off: no share then
             "normal_energy_share": float(energy[:, 0].sum() / energy.sum())
             if energy.sum() > 0 and lam[0] * SINGULAR_CONDITION > lam[-1] else None}

@@ -265,17 +265,18 @@ def _draw_patch(ax, patch: dict):
     inner_nodes = np.array(sorted(inner))
     order_in = {int(n): i for i, n in enumerate(np.sort(patch["inner"]))}
     xy = np.array([pos[n] for n in inner_nodes])
-    mode = np.array([patch["mode"][order_in[n]] for n in inner_nodes])
+    shift = np.array([patch["displacement"][order_in[n]] for n in inner_nodes])
+    turn = np.array([patch["rotation"][order_in[n]] for n in inner_nodes])
     rbar = float(np.mean(radius[inner_nodes]))
-    scale = 1.5 * rbar / max(np.abs(mode[:, :2]).max(), 1e-300)
-    ax.quiver(xy[:, 0], xy[:, 1], mode[:, 0] * scale, mode[:, 1] * scale, angles="xy",
+    scale = 1.5 * rbar / max(np.abs(shift).max(), 1e-300)
+    ax.quiver(xy[:, 0], xy[:, 1], shift[:, 0] * scale, shift[:, 1] * scale, angles="xy",
               scale_units="xy", scale=1, color="k", width=0.006, zorder=6)
-    if mode.shape[1] == 3:
-        turn = mode[:, 2] / max(np.abs(mode[:, 2]).max(), 1e-300) * (np.pi / 3)
+    if turn.size:  # the plane's one rotation per particle, as a turned radius
+        angle = turn[:, 0] / max(np.abs(turn).max(), 1e-300) * (np.pi / 3)
         r = radius[inner_nodes]
         ax.add_collection(LineCollection(
             [((x, y), (x + ri * np.cos(t), y + ri * np.sin(t)))
-             for (x, y), ri, t in zip(xy, r, turn)], colors="k", linestyles=":", lw=1.2,
+             for (x, y), ri, t in zip(xy, r, angle)], colors="k", linestyles=":", lw=1.2,
             zorder=7))
     every = np.array([pos[int(n)] for n in patch["nodes"] if int(n) in pos])
     pad = 1.5 * float(radius.max())
