@@ -337,7 +337,71 @@ def load(path) -> dict:
                          f"at offset {exc.start}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(path, "file", f"valid TOML ({exc})") from None
-    return resolve(raw, source=path, base_dir=path.parent)
+    return resolve(with_base(path, raw), source=path, base_dir=path.parent)
+
+
+# -- base scenes ---------------------------------------------------------------------------
+# A scene may start from another: ``base = "other.toml"`` (a top-level key, relative to the
+# scene). The base's tables are merged under the scene's: the scene wins key by key, tables
+# (also [packing.generate] and [solver] options) merge recursively, any other value (a list
+# included) is replaced whole. A base may have its own base; its relative paths are relative
+# to the base file. The merged scene has no base key: scene.resolved.toml runs again as is.
+
+def with_base(path, raw: dict, _chain: tuple = ()) -> dict:
+    """The parsed scene ``raw`` of the file ``path`` merged over its chain of bases.
+
+    A base that is missing, unreadable, not TOML or leads back to a scene of the chain is an
+    InputError naming the file; a base's relative paths become absolute (relative to it)."""
+    path = Path(os.path.abspath(path))
+    if "base" not in raw:
+        return raw
+    name = raw["base"]
+    if not isinstance(name, str) or not name:
+        raise InputError(path, "base", f"the file name of a base scene (a string), got "
+                         f"{name!r}")
+    base_path = Path(os.path.abspath(path.parent / name))
+    chain = (*_chain, path)
+    if base_path in chain:
+        cycle = " -> ".join(str(p) for p in (*chain[chain.index(base_path):], base_path))
+        raise InputError(path, "base", f"a chain of base scenes without a cycle, got {cycle}")
+    base = with_base(base_path, _read_base(path, base_path), chain)
+    for section, keys in SCHEMA.items():  # the base's relative paths are relative to it
+        table = base.get(section)
+        for key_name, key in keys.items():
+            if key.kind == "path" and isinstance(table, dict) \
+                    and isinstance(table.get(key_name), str):
+                table[key_name] = os.path.abspath(base_path.parent / table[key_name])
+    return _merged(base, {k: v for k, v in raw.items() if k != "base"})
+
+
+def _read_base(path: Path, base_path: Path) -> dict:
+    """The parsed base scene ``base_path`` named by the scene ``path``."""
+    try:
+        return tomllib.loads(base_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "base", f"an existing scene file, {base_path} does not "
+                         f"exist") from None
+    except IsADirectoryError:
+        raise InputError(path, "base", f"a scene file, {base_path} is a directory") from None
+    except PermissionError:
+        raise InputError(base_path, "file", "a readable scene file (permission denied)") \
+            from None
+    except UnicodeDecodeError as exc:
+        raise InputError(base_path, "file", f"UTF-8 text (TOML), got bytes that are not "
+                         f"UTF-8 at offset {exc.start}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(base_path, "file", f"valid TOML ({exc})") from None
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """``over`` merged over ``base``: tables recursively, ``over`` winning key by key."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def fingerprint(scene: dict, content: str = "") -> str:
