@@ -1,6 +1,7 @@
 """Stability at the extremes (issue 11; docs/paper.md): kt/kn from 0 to 1e4 on the shipped
 2,000-disk packings, on near-isostatic networks cut from them with the exact rigidity count
-(granfem.paper.stability) and on disks of radius ratio 10 and 100 in the cusps of a lattice.
+(scripts/experiments/stability.py) and on disks of radius ratio 10 and 100 in the cusps of a
+lattice.
 
 Every global, mean-field and energy-based modulus is finite and non-negative; the global
 residual is <= 1e-8 or its status says why (round-off floor, warned of; a mechanism);
@@ -11,6 +12,7 @@ finite as kt -> 0 above Γ = 4 where kt = 0 is rigid; lattices are exact."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +21,12 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.packing.io import read_packing, write_packing
-from granfem.paper import stability
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts" / "experiments"))
+import stability  # noqa: E402 - the extremes experiment's networks (scripts/experiments/)
+
 RATIOS = list(stability.RATIOS)
 SHIPPED = ("G353", "G408", "G408f", "G429")
 BOUND_RTOL = 1e-9  # energy-based >= exact (1 - BOUND_RTOL): Eq. 9 up to round-off

@@ -21,6 +21,6 @@ Modules, one idea each:
 - :mod:`~granfem.paper.command`: the command line.
 
 Separate experiments (their own command lines, results in scripts/results/paper/):
-:mod:`~granfem.paper.stability` (the numerical extremes) and :mod:`~granfem.paper.isostatic`
+scripts/experiments/stability.py (the numerical extremes) and scripts/experiments/isostatic.py
 (what sets K(1)/K(kt -> 0) at equal coordination).
 """

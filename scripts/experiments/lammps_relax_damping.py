@@ -3,9 +3,11 @@
 damping (``granfem.packing.lammps.RELAX_DAMPING``, in units of sqrt(kn m_mean)) and its time
 step (``--dt``, in units of dt0; the engine relaxes at dt0).
 
-    .venv/bin/python scripts/lammps_relax_damping.py --n 2000 --damping 0.03 0.1 0.3 1 3 \
+    .venv/bin/python scripts/experiments/lammps_relax_damping.py --n 2000 \
+        --damping 0.03 0.1 0.3 1 3 \
         --out scripts/results/lammps_relax_damping_N2000.jsonl
-    .venv/bin/python scripts/lammps_relax_damping.py --n 2000 --damping 0.3 --dt 1 2 3 \
+    .venv/bin/python scripts/experiments/lammps_relax_damping.py --n 2000 \
+        --damping 0.3 --dt 1 2 3 \
         --out scripts/results/lammps_relax_dt_N2000.jsonl
 
 One G353 generation per (time step, damping), one after the other on one rank; appends one

@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Experiment (not a test): variants of the frictionless pressure search, counted in DEM steps.
 
-    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/search_experiments.py --n 8000 --seeds 1 2 3 \
+    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/experiments/search_experiments.py \
+        --n 8000 --seeds 1 2 3 \
         --variants base fine_near slope07 jam3k all --out scripts/results/search_G408_N8000.jsonl
 
 G408 spends most of its steps in the relaxations of the pressure search
@@ -32,7 +33,7 @@ from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from granfem.packing import protocol  # noqa: E402

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Statistics of the shipped packings beside the paper's (Section 4), and their E(theta) plots.
 
-    .venv/bin/python scripts/packing_table.py [inputs/packing_*.h5 ...] [--plots DIR]
+    .venv/bin/python scripts/experiments/packing_table.py [inputs/packing_*.h5 ...] [--plots DIR]
 
 Prints a Markdown table; statistics are recomputed from each file (Gamma after rattler removal
 and filtering; eta of all disks and of the disks with contacts; rattlers with no contact, the
@@ -32,7 +32,7 @@ def main(argv=None):
     ap.add_argument("files", nargs="*")
     ap.add_argument("--plots", help="write E(theta) polar plots (PNG) into this directory")
     a = ap.parse_args(argv)
-    here = Path(__file__).resolve().parents[1]
+    here = Path(__file__).resolve().parents[2]
     files = a.files or sorted(glob.glob(str(here / "inputs" / "packing_G*_N*.h5")))
     print("| file | N | Γ | η (all disks) | η (disks with contacts) | rattlers: no contact "
           "| rattlers: after filtering | removed by filtering | P/kn | fabric anisotropy "

@@ -4,7 +4,7 @@
     for g in G408 G408f G353; do
         mpiexec -n 1 .venv/bin/python -m granfem inputs/history_${g}_N50000.toml --fresh
     done
-    .venv/bin/python scripts/history_curves.py results/history_G408_N50000 \
+    .venv/bin/python scripts/experiments/history_curves.py results/history_G408_N50000 \
         results/history_G408f_N50000 results/history_G353_N50000 --png docs/k_history.png
 
 Reads each run's results.csv (the global solve's stress-based moduli), prints a Markdown

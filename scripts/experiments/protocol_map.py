@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Measure what the generation protocol's parameters do to a packing (not a test).
 
-    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/protocol_map.py CONFIGS.json OUT.jsonl \
+    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/experiments/protocol_map.py \
+        CONFIGS.json OUT.jsonl \
         [--n 8000] [--seeds 1 2 3]
 
 CONFIGS.json is a list of generation parameter sets (``granfem.packing.params``; each may carry

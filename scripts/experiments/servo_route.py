@@ -3,7 +3,7 @@
 network forms under the DEM dynamics at the target pressure, instead of in the pressure
 search's FIRE relaxations? docs/packings.md reports the result.
 
-    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/servo_route.py --n 8000 --seeds 1 2 3 \
+    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/experiments/servo_route.py --n 8000 --seeds 1 2 3 \
         --out scripts/results/servo_route_N8000.jsonl
 
 Each run: the G353 preset's gas and rate compression (friction ``mu``) until the dynamic

@@ -3,9 +3,10 @@
 rejected; docs/packings.md ("Faster frictionless generation") reports the results.
 
     export NUMBA_NUM_THREADS=1
-    .venv/bin/python scripts/frictionless_relaxation_experiments.py newton-check
-    .venv/bin/python scripts/frictionless_relaxation_experiments.py newton --n 8000 --start 1e-4
-    .venv/bin/python scripts/frictionless_relaxation_experiments.py box-fire --n 8000
+    .venv/bin/python scripts/experiments/frictionless_relaxation_experiments.py newton-check
+    .venv/bin/python scripts/experiments/frictionless_relaxation_experiments.py newton --n 8000 \
+        --start 1e-4
+    .venv/bin/python scripts/experiments/frictionless_relaxation_experiments.py box-fire --n 8000
 
 ``newton-check``: the Hessian of the normal springs against finite differences, and Newton's
 convergence from the shipped 2,000-disk G408 packing perturbed by 1e-6.
@@ -41,7 +42,7 @@ from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.params import resolve_params  # noqa: E402
 from granfem.packing.protocol import compress, make_dem, to_packing  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def contacts_now(dem):

@@ -1,7 +1,8 @@
 #!/usr/bin/env python
-"""Plot and tabulate a protocol map written by scripts/protocol_map.py (not a test).
+"""Plot and tabulate a protocol map written by scripts/experiments/protocol_map.py (not a test).
 
-    .venv/bin/python scripts/plot_protocol_map.py scripts/results/protocol_map_N8000.jsonl \
+    .venv/bin/python scripts/experiments/plot_protocol_map.py \
+        scripts/results/protocol_map_N8000.jsonl \
         --png docs/protocol_map.png [--markdown]
 
 One point per protocol: the mean over its seeds of the coordination Gamma (after rattlers

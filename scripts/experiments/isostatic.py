@@ -2,16 +2,16 @@
 networks of the same coordination that differ in where their redundant contacts are.
 
 - the shipped packings as they are (frictionless G408, G429; frictional G408f);
-- *rigid cuts* (granfem.paper.stability.near_isostatic): a packing's network with contacts
-  removed, but only redundant ones, so that it stays rigid with central forces, down to
-  Γ = 4 + excess;
+- *rigid cuts* (``near_isostatic`` of scripts/experiments/stability.py): a packing's network
+  with contacts removed, but only redundant ones, so that it stays rigid with central
+  forces, down to Γ = 4 + excess;
 - *random cuts*: contacts removed at random (rigidity not kept) down to the same Γ.
 
 For each: the exact K and G (global solve) at kt/kn = 0, 1e-6, 1e-4, 1e-2, 1, the exact
 floppy-mode count at kt = 0 and, on 2,000-disk networks, the softest modes of the central-force
 stiffness (dense eigenvalues, the two translations left out).
 
-    python -m granfem.paper.isostatic --out DIR [--n 2000|50000]   (docs/paper.md)
+    python scripts/experiments/isostatic.py --out DIR [--n 2000|50000]   (docs/paper.md)
 """
 
 from __future__ import annotations
@@ -48,8 +48,9 @@ def random_cut(packing, coordination: float, seed: int = 0):
 
 def networks(n: int) -> list[tuple[str, object, str]]:
     """(label, packing, how it was made) for the experiment at ``n`` disks."""
+    from stability import near_isostatic  # scripts/experiments/stability.py, beside this file
+
     from granfem.packing.io import read_packing
-    from granfem.paper.stability import near_isostatic
 
     read = {name: read_packing(ROOT / "inputs" / f"packing_{name}_N{n}.h5")
             for name in ("G408", "G408f", "G429")}
@@ -139,7 +140,7 @@ def markdown(rows: list[dict], n: int) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m granfem.paper.isostatic")
+    ap = argparse.ArgumentParser(prog="python scripts/experiments/isostatic.py")
     ap.add_argument("--out", required=True)
     ap.add_argument("--n", type=int, default=2000, choices=(2000, 50000))
     a = ap.parse_args(argv)

@@ -2,7 +2,7 @@
 isostatic networks cut from the shipped packings with the exact rigidity count, and disks of
 radius ratio up to 100 sitting in the cusps of a lattice (near-singular patches).
 
-``python -m granfem.paper.stability --out DIR`` runs the extremes study (kt/kn from 0 to 1e4
+``python scripts/experiments/stability.py --out DIR`` runs the extremes study (kt/kn from 0 to 1e4
 on every network, global, mean field and sub-assemblies m = 1, 2 with both predictors; the
 cusp networks also filtered against pseudo-inverse with the patch condition numbers) and
 writes ``stability.json`` and ``stability.md`` under DIR.
@@ -229,7 +229,7 @@ def markdown(table: list[dict], cusps: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m granfem.paper.stability")
+    ap = argparse.ArgumentParser(prog="python scripts/experiments/stability.py")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     out = Path(a.out)

@@ -2,7 +2,7 @@
 """Experiment (not a test): a quenched-dynamics relaxation for the LAMMPS engine's frictional
 states, against its viscous damping (``granfem.packing.lammps.RELAX_DAMPING``).
 
-    .venv/bin/python scripts/lammps_quench_experiment.py --n 500 --dt 1 --baseline \
+    .venv/bin/python scripts/experiments/lammps_quench_experiment.py --n 500 --dt 1 --baseline \
         --max-relax-steps 20000 --trace --out scripts/results/lammps_quench_N500.jsonl
 
 LAMMPS 29 Sep 2021 has no FIRE for spins and tangential springs (its minimizers move the
