@@ -2,7 +2,7 @@
 
 Debian's ``python3-lammps`` / ``liblammps0`` (LAMMPS 29 Sep 2021, GRANULAR package, MPI) run
 the same protocol as the embedded numba DEM: the same gas (:mod:`granfem.packing.gas`), the
-same compression stages (:func:`granfem.packing.protocol.compress`), the same pressure search
+same compression stages (:func:`granfem.packing.stages.compress`), the same pressure search
 and static criterion (:mod:`granfem.packing.search`, Section 4's residual of
 :mod:`granfem.model.equilibrium`), through :class:`LammpsDEM`, an object with the interface
 of :class:`granfem.packing.dem.DEM` that drives a LAMMPS instance on a communicator
@@ -349,8 +349,8 @@ def generate_lammps(p: dict, progress, comm=None):
     import time
 
     from granfem.packing.gas import initial_gas
-    from granfem.packing.protocol import compress, to_packing
     from granfem.packing.search import PressureSearch
+    from granfem.packing.stages import compress, to_packing
 
     if comm is None:
         from mpi4py import MPI

@@ -40,7 +40,8 @@ from granfem.packing.dem import DEM  # noqa: E402
 from granfem.packing.gas import initial_gas  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.params import resolve_params  # noqa: E402
-from granfem.packing.protocol import compress, make_dem, to_packing  # noqa: E402
+from granfem.packing.protocol import make_dem  # noqa: E402
+from granfem.packing.stages import compress, to_packing  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
