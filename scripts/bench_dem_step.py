@@ -36,7 +36,8 @@ from granfem.packing.search import scale_to  # noqa: E402
 
 
 def module_at(revision: str):
-    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{revision}:granfem/packing/dem.py"],
+    source = subprocess.run(["git", "-C", str(ROOT), "show",
+                             f"{revision}:granfem/packing/dem.py"],
                             check=True, capture_output=True, text=True).stdout
     path = Path(tempfile.mkdtemp()) / f"dem_{revision}.py"
     path.write_text(source)

@@ -2,7 +2,8 @@
 and LAMMPS, :mod:`granfem.packing.lammps`): the compressions (the ``stages`` of
 :mod:`granfem.packing.params`, then to the target pressure) and the final state as a packing
 file with its forces, filter mask, parameters, the generator's versions and statistics
-(:mod:`granfem.packing.statistics`). The run itself is :func:`granfem.packing.protocol.generate`.
+(:mod:`granfem.packing.statistics`). The run itself is
+:func:`granfem.packing.protocol.generate`.
 """
 
 from __future__ import annotations
