@@ -1,7 +1,8 @@
 """Scenes: a TOML file that says what to model and what to compute.
 
-The schema below is the single source of truth: defaults, types, allowed values and the
-documentation printed by ``python -m granfem --help``. An unknown key or a value of the
+The schema below, with the keys each method registers (granfem.methods.registry), is the
+single source of truth: defaults, types, allowed values and the documentation printed by
+``python -m granfem --help`` (:func:`schema`). An unknown key or a value of the
 wrong type is an InputError naming the key. Relative paths are relative to the scene file.
 """
 
@@ -13,22 +14,13 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 from granfem.errors import InputError
-
-METHODS = ("global", "mean_field", "mean_field_exact", "subassembly")
-
-
-@dataclass(frozen=True)
-class Key:
-    kind: str  # "float", "int", "bool", "str", "path", "list[float]", ..., "options", "table"
-    default: object
-    doc: str
-    choices: tuple = ()
-    required: bool = False
-
+from granfem.keys import Key
+from granfem.methods import registry
+from granfem.model.element import LEVER_ARMS
+from granfem.model.loadings import QUANTITIES
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "packing": {
@@ -38,7 +30,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "generate": Key("table", None, "[packing.generate] table: make the packing with "
                         "granfem's DEM (keys of granfem.packing.generate, e.g. preset = "
                         "'G353', n = 2000, seed = 1); cached in cache_dir by its parameters"),
-        "cache_dir": Key("path", "packings", "where generated packings are cached"),
+        "cache_dir": Key("path", "packings", "where generated packings are cached (relative "
+                         "to the scene; outside the output folder, so that scenes share them; "
+                         "the log names the file)"),
         "contact_tol": Key("float", 1e-6, "LAMMPS/text files: contacts are pairs with "
                            "|l| <= (r_p + r_q)(1 + contact_tol)"),
         "contacts_file": Key("path", None, "LAMMPS dump custom: a 'dump local' file of the "
@@ -54,36 +48,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "kt_over_kn": Key("list[float]", [0.5], "stiffness ratios k_t/k_n to compute, each >= 0"),
         "lever_arm": Key("str", "radius", "lever arm of the tangential force: 'radius' (Eq. 14, "
                          "the paper) or 'contact_point' (R^p |l|/(R^p+R^q))",
-                         choices=("radius", "contact_point")),
+                         choices=LEVER_ARMS),
         "prestress": Key("bool", False, "add the geometric stiffness of the initial contact "
                          "forces (the file's fn, ft, else fn = kn x overlap) to the matrix, the "
                          "patches and the affine terms (docs/prestress.md); false: the paper's "
                          "model"),
     },
-    "analysis": {
+    "analysis": {  # and the keys of each method (granfem.methods.registry, see schema())
         "methods": Key("list[str]", ["global", "mean_field", "mean_field_exact"],
-                       "what to compute: global (exact), mean_field (Eq. 21), "
-                       "mean_field_exact (affine field over the actual contacts), "
-                       "subassembly (Section 3)", choices=METHODS),
-        "orders": Key("list[int]", [1, 2, 3, 4], "sub-assembly orders m (each >= 1)"),
-        "predictors": Key("list[str]", ["stress", "energy"], "sub-assembly predictors: "
-                          "stress (Eq. 2/19) and/or energy (Eqs. 5, 9)",
-                          choices=("stress", "energy")),
-        "stiffness": Key("list[str]", ["local"], "sub-assembly left-hand side: local (Eq. 16) "
-                         "and/or average (Eqs. 22-24)", choices=("local", "average")),
-        "singular": Key("str", "filter", "near-singular sub-assemblies: 'filter' (plain solve "
-                        "on the filtered network) or 'pinv' (Moore-Penrose, Section 5.4)",
-                        choices=("filter", "pinv")),
-        "pinv_rcond": Key("float", 1e-10, "pseudo-inverse cut-off relative to the largest "
-                          "singular value of each sub-assembly matrix"),
-        "pin_particle": Key("int", -1, "packing index of the particle whose translations are "
-                            "pinned in the global solve (-1: the first modelled particle)"),
-        "residual_tol": Key("float", 1e-8, "largest acceptable equilibrium residual (Section 4 "
-                            "measure) of the global solve; larger is reported with its cause"),
+                       "what to compute (the registered methods)"),
         "quantities": Key("list[str]", ["K", "G"], "what to compute: K (bulk modulus, one "
                           "loading), G (shear modulus, one loading), both, or tensor (the full "
                           "stiffness tensor and its anisotropy: three loadings)",
-                          choices=("K", "G", "tensor")),
+                          choices=QUANTITIES),
         "compare_exact": Key("bool", False, "also run the global solve when it is not among "
                              "the methods, to compare the predictions with the exact field "
                              "(error columns, sub-assembly deviation statistics); its rows "
@@ -104,6 +81,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
                     "solve and sub-assembly order"),
     },
 }
+
+
+def schema() -> dict[str, dict[str, Key]]:
+    """The whole schema: SCHEMA with ``analysis.methods`` choosing among the registered
+    methods and every method's own ``[analysis]`` keys."""
+    methods = registry.registered()
+    doc = "what to compute: " + "; ".join(f"{m.name}, {m.doc}" for m in methods)
+    analysis = {**SCHEMA["analysis"],
+                "methods": Key("list[str]", SCHEMA["analysis"]["methods"].default, doc,
+                               choices=registry.names()),
+                **registry.scene_keys()}
+    return {**SCHEMA, "analysis": analysis}
 
 
 def _check(src, name: str, key: Key, value):
@@ -144,17 +133,17 @@ def _check(src, name: str, key: Key, value):
 def resolve(raw: dict, source="<scene>", base_dir: Path | None = None) -> dict:
     """Validate a parsed scene and fill in every default; paths become absolute."""
     base_dir = Path(os.path.abspath(base_dir or "."))
-    scene = {}
+    scene, full = {}, schema()
     for section, value in raw.items():
-        if section not in SCHEMA:
-            raise InputError(source, section, f"a known section {sorted(SCHEMA)}")
+        if section not in full:
+            raise InputError(source, section, f"a known section {sorted(full)}")
         if not isinstance(value, dict):
             raise InputError(source, section, "a table")
         for name in value:
-            if name not in SCHEMA[section]:
+            if name not in full[section]:
                 raise InputError(source, f"{section}.{name}",
-                                 f"a known key of [{section}]: {sorted(SCHEMA[section])}")
-    for section, keys in SCHEMA.items():
+                                 f"a known key of [{section}]: {sorted(full[section])}")
+    for section, keys in full.items():
         given = raw.get(section, {})
         scene[section] = {}
         for name, key in keys.items():
@@ -207,49 +196,57 @@ def _check_values(src, scene):
                          f"{STIFFNESS_LIMIT:g}, got {max(ratios) * kn:g}")
     an = scene["analysis"]
     if not an["methods"]:
-        raise InputError(src, "analysis.methods", f"at least one of {list(METHODS)}")
+        raise InputError(src, "analysis.methods", f"at least one of {list(registry.names())}")
     if not an["quantities"]:
-        raise InputError(src, "analysis.quantities", "at least one of K, G, tensor")
-    lists = [("contact", "kt_over_kn"), ("analysis", "methods"), ("analysis", "orders"),
-             ("analysis", "predictors"), ("analysis", "stiffness"), ("analysis", "quantities")]
+        raise InputError(src, "analysis.quantities", f"at least one of {', '.join(QUANTITIES)}")
+    lists = [("contact", "kt_over_kn")] + [  # every list of [analysis]: methods, orders, ...
+        ("analysis", name) for name, key in schema()["analysis"].items()
+        if key.kind.startswith("list[")]
     for section, name in lists:
         values = scene[section][name]
         repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
         if repeated:
             raise InputError(src, f"{section}.{name}", f"each value once, got {repeated} "
                              f"more than once in {values}")
-    if "subassembly" in an["methods"]:
-        for name in ("orders", "predictors", "stiffness"):
-            if not an[name]:
-                raise InputError(src, f"analysis.{name}", "a non-empty list")
-        if min(an["orders"]) < 1:
-            raise InputError(src, "analysis.orders", f"orders >= 1, got {an['orders']}")
-    if not 0 < an["pinv_rcond"] < 1:
-        raise InputError(src, "analysis.pinv_rcond", f"in (0, 1), got {an['pinv_rcond']}")
-    if an["residual_tol"] <= 0:
-        raise InputError(src, "analysis.residual_tol", f"> 0, got {an['residual_tol']}")
-    if an["pin_particle"] < -1:
-        raise InputError(src, "analysis.pin_particle", f"-1 or a particle index >= 0, got "
-                         f"{an['pin_particle']}")
+    for method in registry.registered():  # each method checks its keys' values
+        if method.check is not None:
+            method.check(src, an)
     scene["solver"]["options"] = solver_options(src, scene["solver"]["options"],
                                                 Path(scene["output"]["dir"]))
 
 
 # -- what a scene may ask of PETSc ---------------------------------------------------------
-# A scene is data: it never loads code and never writes outside its output folder. Its
-# [solver] options go to the global KSP under the prefix granfem_global_ (the command line
-# stays the user's own and is not checked).
+# A scene is data: it never loads code and never reaches a file outside its output folder.
+# Its [solver] options go to the global KSP under the prefix granfem_global_ (the command
+# line stays the user's own and is not checked).
 OPTION_FAMILIES = ("ksp_", "pc_", "mat_")
 # the inner solvers' prefixes (block Jacobi's blocks, multigrid's levels and coarse grid),
 # each followed by an option of the families above: sub_pc_type, mg_levels_ksp_type
 INNER_PREFIXES = ("sub_", "mg_levels_", "mg_coarse_")
 FORBIDDEN_WORDS = ("python", "dll", "options_file", "debugger", "saws", "draw", "socket",
                    "matlab", "glvis", "yaml", "prefix_push", "prefix_pop", "help")
-VIEWER_WORDS = ("view", "monitor", "converged_reason", "log")
+VIEWER_WORDS = ("view", "monitor", "converged_reason", "converged_rate", "log")
 VIEWER_TYPES = ("ascii", "binary", "hdf5", "vtk")
+# options of PETSc 3.18 (the names in its library, read for this list) that write files of
+# their own choosing, in the working or the system's temporary folder, whatever their value:
+# MUMPS's out-of-core folder, the matrix dumped when a factorisation fails
+# (matrix_factor_error.N), PCMG's binaryoutput, PCASM/PCGASM's subdomains written to a file
+# named by the value, PCNN's coarse matrix
+FILE_OPTIONS = ("mat_mumps_ooc_tmpdir", "mat_factor_dump_on_error", "pc_mg_dump_binary",
+                "pc_asm_print_subdomains", "pc_gasm_print_subdomains",
+                "pc_nn_save_coarse_matrix")
+# MUMPS's Fortran output units ICNTL(1) errors, (2) diagnostics, (3) global information: a
+# unit <= 0 prints nothing and 6 is standard output; any other unit is a file fort.N in the
+# working folder. ICNTL(22) = 1 is out-of-core: factors written to the temporary folder.
+MUMPS_UNITS = (1, 2, 3)
+MUMPS_STDOUT_UNIT = 6
+MUMPS_OUT_OF_CORE = 22
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 _INNER = re.compile("^(?:" + "|".join(INNER_PREFIXES) + ")+")
 _TOKEN = re.compile(r"[A-Za-z0-9_.+\-]*")
+_FILE_PART = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9_.+\-]*")  # no hidden name, no leading '-'
+# anywhere an inner solver's prefix puts it: pc_bddc_dirichlet_mat_mumps_icntl_2 too
+_MUMPS_ICNTL = re.compile(r"(?:^|_)mat_mumps_icntl_(\d+)$")
 
 
 def solver_options(src, options: dict, out_dir: Path) -> dict:
@@ -259,11 +256,16 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
     behind the inner solvers' prefixes sub_, mg_levels_, mg_coarse_, whose
     values are numbers, booleans or plain words (``cg``, ``gamg``, ``1e-10``). Refused: any
     name or value that loads code or reaches outside (``*python*``, ``*dll*``,
-    ``options_file``, debuggers, draw/socket/SAWs/Matlab/GLVis viewers). Viewer and
-    monitor options (names with ``view``, ``monitor``, ``converged_reason``, ``log``) may
-    print to standard output (value "" or true) or write a file of the output folder
-    (``ascii:NAME``, ``binary:NAME``, ``hdf5:NAME``, ``vtk:NAME`` with NAME a relative path
-    inside it), which is rewritten to that folder."""
+    ``options_file``, debuggers, draw/socket/SAWs/Matlab/GLVis viewers), the options that
+    write files of their own (``FILE_OPTIONS``), MUMPS output units other than none
+    (<= 0) or standard output (6) and MUMPS out-of-core. A viewer (an option whose name has
+    ``view``, ``monitor``, ``converged_reason``, ``converged_rate``, ``log``, or any value
+    ``TYPE[:...]`` with TYPE a viewer type) prints to standard output (value "" or true) or
+    writes a file of the output folder: ``ascii:NAME``, ``binary:NAME``, ``hdf5:NAME``,
+    ``vtk:NAME`` with NAME relative (sub-folders allowed, made at run time), never hidden,
+    never one of granfem's own files, and inside the folder with symlinks followed. The
+    checked options keep NAME as given (relative, so a resolved scene runs again);
+    :func:`petsc_options` makes the paths for PETSc."""
     checked = {}
     for key, value in options.items():
         field = f"solver.options.{key}"
@@ -278,18 +280,41 @@ def solver_options(src, options: dict, out_dir: Path) -> dict:
             raise InputError(src, field, f"an option that neither loads code nor reaches "
                              f"outside the run (a scene is data; '{bad[0]}' is refused; the "
                              f"command line may set it)")
+        _check_file_routes(src, field, _inner(key), value)
         if isinstance(value, bool):
             checked[key] = ("" if value else "false") if _is_viewer(key) else value
         elif isinstance(value, (int, float)):
             checked[key] = value
-        elif _is_viewer(key):
-            checked[key] = _viewer_value(src, field, value, out_dir)
+        elif _is_viewer(key) or value.split(":")[0].lower() in VIEWER_TYPES:
+            checked[key] = _viewer_value(src, field, value, Path(out_dir))
         elif _TOKEN.fullmatch(value):
             checked[key] = value
         else:
             raise InputError(src, field, f"a number, true/false or a plain word (letters, "
                              f"digits, _ . + -), got {value!r}")
     return checked
+
+
+def _check_file_routes(src, field, option: str, value) -> None:
+    """Refuse the options that name a file, a Fortran unit or an out-of-core folder."""
+    if any(option == name or option.endswith("_" + name) for name in FILE_OPTIONS):
+        raise InputError(src, field, "an option that writes no file of its own (PETSc "
+                         "or the solver would write outside the output folder)")
+    icntl = _MUMPS_ICNTL.search(option)
+    if not icntl or int(icntl[1]) not in MUMPS_UNITS + (MUMPS_OUT_OF_CORE,):
+        return
+    number = value if isinstance(value, int) and not isinstance(value, bool) else None
+    if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
+        number = int(value)
+    if int(icntl[1]) == MUMPS_OUT_OF_CORE:
+        if number != 0:
+            raise InputError(src, field, f"0: MUMPS out-of-core (ICNTL({MUMPS_OUT_OF_CORE})"
+                             f" = 1) writes its factors outside the output folder, got "
+                             f"{value!r}")
+    elif number is None or not (number <= 0 or number == MUMPS_STDOUT_UNIT):
+        raise InputError(src, field, f"a MUMPS output unit that is no file: <= 0 (none) or "
+                         f"{MUMPS_STDOUT_UNIT} (standard output); unit N writes fort.N in "
+                         f"the working folder, got {value!r}")
 
 
 def _inner(key: str) -> str:
@@ -303,8 +328,10 @@ def _is_viewer(key: str) -> bool:
 
 
 def _viewer_value(src, field, value: str, out_dir: Path) -> str:
-    """'' / 'stdout' / 'ascii' print; 'TYPE:NAME[:FORMAT]' writes NAME in the output folder."""
-    if value in ("", "stdout", "ascii"):
+    """'' / 'stdout' / 'ascii' / 'ascii::FORMAT' print; 'TYPE:NAME[:FORMAT...]' writes NAME
+    in the output folder (kept relative; an absolute NAME inside the folder, as older
+    resolved scenes hold, becomes relative)."""
+    if value in ("", "stdout"):
         return value
     parts = value.split(":")
     vtype, name, rest = parts[0], (parts[1] if len(parts) > 1 else ""), parts[2:]
@@ -312,32 +339,121 @@ def _viewer_value(src, field, value: str, out_dir: Path) -> str:
         raise InputError(src, field, f"a viewer of type {'/'.join(VIEWER_TYPES)} "
                          f"('TYPE:FILE[:FORMAT]'), got {value!r}")
     if not name:
-        return value
-    relative = Path(name)
-    if relative.is_absolute() or ".." in relative.parts or not _TOKEN.fullmatch(
-            name.replace("/", "")):
-        raise InputError(src, field, f"a file name inside the output folder (relative, no "
-                         f"'..'), got {name!r}")
-    return ":".join([vtype, str(out_dir / relative), *rest])
+        if vtype in ("", "ascii"):
+            return value  # standard output
+        raise InputError(src, field, f"'{vtype}:FILE' with a file name: without one PETSc "
+                         f"writes its default file in the working folder, got {value!r}")
+    relative = _relative_name(src, field, name, out_dir)
+    _inside(src, field, relative, out_dir, vtype)
+    return ":".join([vtype, relative, *rest])
+
+
+def _relative_name(src, field, name: str, out_dir: Path) -> str:
+    path = Path(name)
+    if path.is_absolute():  # a resolved scene of an older granfem
+        try:
+            path = Path(os.path.normpath(path)).relative_to(os.path.normpath(
+                os.path.abspath(out_dir)))
+        except ValueError:
+            raise InputError(src, field, f"a file name inside the output folder "
+                             f"{out_dir}, got {name!r}") from None
+    from granfem.output.folder import OWN_FILES
+
+    parts = path.parts
+    if not parts or not all(_FILE_PART.fullmatch(p) for p in parts):
+        raise InputError(src, field, f"a file name inside the output folder (relative, "
+                         f"parts of letters, digits, _ . + - not starting with '.' or '-'), "
+                         f"got {name!r}")
+    if parts[0] in OWN_FILES:
+        raise InputError(src, field, f"a file that is not one of granfem's own "
+                         f"({', '.join(OWN_FILES)}), got {name!r}")
+    return "/".join(parts)
+
+
+def _viewer_files(vtype: str, relative: str) -> list[str]:
+    """The files a viewer writes: a binary viewer also writes NAME.info."""
+    return [relative, relative + ".info"] if vtype == "binary" else [relative]
+
+
+def _inside(src, field, relative: str, out_dir: Path, vtype: str) -> None:
+    """Every file of the viewer lies inside the output folder once symlinks are followed."""
+    if ":" in os.path.abspath(out_dir):
+        raise InputError(src, field, f"an output folder whose path has no ':' for a viewer "
+                         f"file (PETSc splits the value at ':'), got {out_dir}")
+    top = os.path.realpath(out_dir)
+    for name in _viewer_files(vtype, relative):
+        target = os.path.realpath(os.path.join(out_dir, name))
+        if os.path.commonpath([top, target]) != top or target == top:
+            raise InputError(src, field, f"a file inside the output folder {out_dir}; "
+                             f"{name!r} leads to {target} (a symlink)")
+        if os.path.isfile(target) and os.stat(target).st_nlink > 1:
+            raise InputError(src, field, f"a file of the output folder alone; {name!r} has "
+                             f"other names (a hard link: writing it writes them)")
+
+
+def petsc_options(scene: dict) -> dict:
+    """The scene's [solver] options as PETSc reads them, viewer files ready to be opened.
+
+    Run on rank 0 before PETSc sees the options (through ``granfem.errors.agreed``, so a
+    failure is every rank's error): each viewer file's folder is made inside the output
+    folder, the path is checked again with symlinks followed (one planted since the scene
+    was read is refused), and the file is opened for appending, so that PETSc, which
+    opens it on rank 0 only, cannot fail there alone. Returns the options with each viewer
+    file an absolute path."""
+    out_dir = Path(scene["output"]["dir"])
+    src = "scene"
+    options = {}
+    for key, value in scene["solver"]["options"].items():
+        field = f"solver.options.{key}"
+        parts = value.split(":") if isinstance(value, str) else []
+        if len(parts) < 2 or not parts[1] or parts[0] not in ("",) + VIEWER_TYPES:
+            options[key] = value
+            continue
+        relative = _relative_name(src, field, parts[1], out_dir)
+        for name in _viewer_files(parts[0], relative):
+            path = out_dir / name
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                _inside(src, field, name, out_dir, "ascii")
+                if path.exists() and not path.is_file():
+                    raise InputError(src, field, f"a file name, but {path} is a folder")
+                os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644))
+            except OSError as exc:
+                raise InputError(src, field, f"a viewer file that can be written: {path} "
+                                 f"({exc.strerror or exc})") from None
+        options[key] = ":".join([parts[0], str(out_dir / relative), *parts[2:]])
+    return options
 
 
 def load(path) -> dict:
-    """Read, validate and resolve a scene file."""
+    """Read, validate and resolve a scene file (UTF-8, a byte-order mark allowed)."""
     path = Path(path)
+    return resolve(with_base(path, _read_scene(path)), source=path, base_dir=path.parent)
+
+
+def _read_scene(path: Path) -> dict:
+    """The parsed TOML of a scene (or base) file; an InputError naming it otherwise."""
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "file", "an existing scene file (TOML)") from None
-    except IsADirectoryError:
-        raise InputError(path, "file", "a scene file (TOML), got a directory") from None
+        if not path.is_file():  # a device (/dev/zero) or a pipe would be read forever
+            what = ("an existing scene file (TOML)" if not path.exists() else
+                    "a scene file (TOML), got a directory" if path.is_dir() else
+                    "a regular scene file (TOML), got a device, pipe or socket")
+            raise InputError(path, "file", what)
+        raw = tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except PermissionError:
         raise InputError(path, "file", "a readable scene file (permission denied)") from None
+    except OSError as exc:
+        raise InputError(path, "file", f"a readable scene file ({exc.strerror or exc})") \
+            from None
     except UnicodeDecodeError as exc:
         raise InputError(path, "file", f"UTF-8 text (TOML), got bytes that are not UTF-8 "
                          f"at offset {exc.start}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(path, "file", f"valid TOML ({exc})") from None
-    return resolve(with_base(path, raw), source=path, base_dir=path.parent)
+    except RecursionError:
+        raise InputError(path, "file", "valid TOML nested to a sane depth (tables or arrays "
+                         "nested too deeply to parse)") from None
+    return raw
 
 
 # -- base scenes ---------------------------------------------------------------------------
@@ -376,21 +492,9 @@ def with_base(path, raw: dict, _chain: tuple = ()) -> dict:
 
 def _read_base(path: Path, base_path: Path) -> dict:
     """The parsed base scene ``base_path`` named by the scene ``path``."""
-    try:
-        return tomllib.loads(base_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "base", f"an existing scene file, {base_path} does not "
-                         f"exist") from None
-    except IsADirectoryError:
-        raise InputError(path, "base", f"a scene file, {base_path} is a directory") from None
-    except PermissionError:
-        raise InputError(base_path, "file", "a readable scene file (permission denied)") \
-            from None
-    except UnicodeDecodeError as exc:
-        raise InputError(base_path, "file", f"UTF-8 text (TOML), got bytes that are not "
-                         f"UTF-8 at offset {exc.start}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(base_path, "file", f"valid TOML ({exc})") from None
+    if not base_path.exists():
+        raise InputError(path, "base", f"an existing scene file, {base_path} does not exist")
+    return _read_scene(base_path)
 
 
 def _merged(base: dict, over: dict) -> dict:
@@ -440,11 +544,13 @@ def to_toml(scene: dict) -> str:
 
 
 def describe() -> str:
-    """The scene format, for --help."""
+    """The scene format, for --help (a method's keys say whose they are)."""
+    owner = {name: m.name for m in registry.registered() for name in m.keys}
     out = []
-    for section, keys in SCHEMA.items():
+    for section, keys in schema().items():
         out.append(f"  [{section}]")
         for name, key in keys.items():
             default = "(none)" if key.default is None else json.dumps(key.default)
-            out.append(f"    {name} = {default}\n        {key.kind}: {key.doc}")
+            whose = f" (method {owner[name]})" if section == "analysis" and name in owner else ""
+            out.append(f"    {name} = {default}\n        {key.kind}{whose}: {key.doc}")
     return "\n".join(out)

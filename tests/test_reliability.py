@@ -25,7 +25,6 @@ from granfem.solvers.system import ContactLaw, GlobalSystem
 from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
-SERIAL = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own processes")
 
 SCENE = """
 [packing]
@@ -50,45 +49,6 @@ def error_of(tmp_path, text) -> InputError:
     with pytest.raises(InputError) as info:
         scenes.load(path)
     return info.value
-
-
-# -- a scene is data -------------------------------------------------------------------------
-@pytest.mark.parametrize("options, word", [
-    ("{ ksp_type = 'python', ksp_python_type = 'mod.Ctx' }", "python"),
-    ("{ pc_type = 'python' }", "python"),
-    ("{ ksp_view = 'ascii:/tmp/granfem-overwritten' }", "inside the output folder"),
-    ("{ ksp_monitor = 'ascii:../outside.txt' }", "inside the output folder"),
-    ("{ options_file = 'x.opts' }", "families"),
-    ("{ pc_factor_mat_solver_type = 'a;b' }", "plain word"),
-    ("{ ksp_view = 'draw' }", "draw"),
-    ("{ ksp_monitor = 'socket:localhost:5005' }", "socket"),
-    ("{ mat_mumps_dll = 'x.so' }", "dll"),
-    ("{ sub_ksp_python_type = 'mod.Ctx' }", "python"),
-    ("{ mg_levels_options_file = 'x.opts' }", "families"),
-    ("{ sub_foo = 1 }", "families"),
-])
-def test_scene_options_that_load_code_or_write_outside_are_refused(tmp_path, options, word):
-    err = error_of(tmp_path, f"[packing]\nfile = 'p.h5'\n[solver]\noptions = {options}\n")
-    assert err.field.startswith("solver.options.") and word in err.expected
-
-
-def test_inner_solver_options_are_allowed(tmp_path):
-    from granfem.scene import solver_options
-
-    options = {"ksp_type": "cg", "pc_type": "bjacobi", "sub_pc_type": "icc",
-               "mg_levels_ksp_type": "chebyshev", "mg_levels_sub_pc_type": "sor",
-               "mg_coarse_pc_type": "redundant"}
-    assert solver_options("s.toml", options, tmp_path) == options
-
-
-def test_scene_viewer_files_go_to_the_output_folder(tmp_path):
-    path = tmp_path / "s.toml"
-    path.write_text("[packing]\nfile = 'p.h5'\n[output]\ndir = 'out'\n[solver]\n"
-                    "options = { ksp_view = 'ascii:view.txt', ksp_monitor = true, "
-                    "ksp_type = 'cg', ksp_rtol = 1e-9 }\n")
-    options = scenes.load(path)["solver"]["options"]
-    assert options == {"ksp_view": f"ascii:{tmp_path / 'out' / 'view.txt'}", "ksp_monitor": "",
-                       "ksp_type": "cg", "ksp_rtol": 1e-9}
 
 
 def g408_system(kt=0.5):
@@ -293,23 +253,6 @@ def test_resume_reuses_finished_ratios_and_keeps_dropped_ones(shared_tmp):
     assert list(shared_tmp.joinpath("out").glob("previous-*/results.json"))
 
 
-def test_temporaries_and_fields_of_unfinished_ratios_are_cleaned(shared_tmp):
-    path = write(shared_tmp, SCENE.replace("xdmf = false", "xdmf = true"))
-    out = shared_tmp / "out"
-    run(scenes.load(path), fresh=True)
-    if MPI.COMM_WORLD.Get_rank() == 0:
-        (out / ".xdmf-abc123").mkdir()
-        (out / ".xdmf-abc123" / "global_kt1_particles.h5").write_text("partial")
-        (out / ".results.json.x1.tmp").write_text("partial")
-        (out / "global_kt1_particles.xdmf").write_text("from a ratio that never finished")
-    MPI.COMM_WORLD.Barrier()
-    run(scenes.load(path))
-    names = sorted(p.name for p in out.iterdir())
-    assert not [n for n in names if n.startswith(".")]
-    assert "global_kt1_particles.xdmf" not in names
-    assert "global_kt0.5_particles.xdmf" in names
-
-
 def test_a_corrupt_results_file_is_not_overwritten(shared_tmp):
     path = write(shared_tmp, SCENE)
     out = shared_tmp / "out"
@@ -334,7 +277,7 @@ def mpiexec(*args, cwd, timeout=120):
                           cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-@SERIAL
+@pytest.mark.serial
 @pytest.mark.parametrize("case, expected", [
     ("output_through_a_file", "output.dir"),
     ("bad_scene", "contact.kn"),

@@ -12,7 +12,7 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
-from granfem.output.results import COLUMNS
+from granfem.methods import registry
 from granfem.packing.lattice import perturbed_lattice, triangular_lattice
 from granfem.study import run
 
@@ -75,7 +75,7 @@ def test_study_writes_results_and_resumes(shared_tmp):
     records = run(scene)
     out = shared_tmp / "out"
     lines = (out / "results.csv").read_text().splitlines()
-    assert lines[0].split(",") == list(COLUMNS)
+    assert lines[0].split(",") == list(registry.columns())
     assert len(lines) == 1 + 2 * 5  # per ratio: global x2, mean_field, mean_field_exact x2
     data = json.loads((out / "results.json").read_text())
     assert data["metadata"]["ranks"] == MPI.COMM_WORLD.Get_size()
@@ -89,7 +89,7 @@ def test_study_writes_results_and_resumes(shared_tmp):
     again = run(scene)
     assert [r["K"] for r in again] == [r["K"] for r in records]
     assert [r["wall_s"] for r in again] == [r["wall_s"] for r in records]
-    # a new ratio in the same scene is a new study (the fingerprint changed): all recomputed
+    # a shorter list of ratios reuses the finished one (the other is copied aside)
     scene["contact"]["kt_over_kn"] = [0.5]
     assert len(run(scene)) == 5
 
@@ -135,7 +135,7 @@ def run_cli(*args, cwd=ROOT):
                           capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_cli_help_documents_scene_and_petsc_options():
     out = run_cli("--help")
     assert out.returncode == 0
@@ -143,7 +143,7 @@ def test_cli_help_documents_scene_and_petsc_options():
         assert words in out.stdout
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_cli_errors_exit_non_zero_without_traceback(tmp_path):
     bad = write_scene(tmp_path, BASIC.replace("kn = 2.0", "kn = -2.0"))
     out = run_cli(str(bad))
@@ -154,7 +154,7 @@ def test_cli_errors_exit_non_zero_without_traceback(tmp_path):
     assert out.returncode != 0 and "absent.h5" in out.stderr and "Traceback" not in out.stderr
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1, reason="spawns its own serial process")
+@pytest.mark.serial
 def test_cli_runs_a_scene_with_petsc_options(tmp_path):
     scene = write_scene(tmp_path, BASIC)
     out = run_cli(str(scene), "-granfem_global_ksp_type", "cg", "-granfem_global_pc_type", "gamg",

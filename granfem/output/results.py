@@ -1,8 +1,10 @@
 """results.csv and results.json, written atomically (temporary file + rename).
 
-One record per (kt_over_kn, method, order, predictor, stiffness). The CSV holds the
-columns below (empty where a quantity was not computed); the JSON holds the same records
-with every extra field (stiffness tensor, residuals, diagnostics) and the run's metadata.
+One record per row of a method at a stiffness ratio, identified by its key columns
+(kt_over_kn, method and the methods' axes: order, predictor, stiffness). The CSV holds the
+columns the methods report (granfem.methods.registry.columns; empty where a quantity was
+not computed); the JSON holds the same records with every extra field (stiffness tensor,
+residuals, diagnostics) and the run's metadata.
 """
 
 from __future__ import annotations
@@ -16,11 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
-           "error_K", "error_G", "wall_s", "residual_force", "residual_moment", "floppy_modes",
-           "maxwell_floppy_modes", "floppy_modes_exact", "anisotropy", "flags")
-KEY = ("kt_over_kn", "method", "order", "predictor", "stiffness")
-
 
 def atomic_write(path, text: str) -> None:
     """Write ``text`` to ``path`` so that a crash leaves either the old or the new file."""
@@ -28,7 +25,10 @@ def atomic_write(path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.chmod(tmp, 0o644)  # mkstemp makes 0600; results and packings are for sharing
+    from granfem.output.folder import temporary_gone, temporary_made
+
     try:
+        temporary_made(tmp)  # in a run's output folder: listed as the run's (manifest)
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()
@@ -38,6 +38,8 @@ def atomic_write(path, text: str) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+    finally:
+        temporary_gone(tmp)
 
 
 def _plain(value):
@@ -49,30 +51,89 @@ def _plain(value):
     if isinstance(value, np.ndarray):
         return _plain(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return _plain(value.item())
     if isinstance(value, float) and not np.isfinite(value):
         return None if np.isnan(value) else ("inf" if value > 0 else "-inf")
     return value
 
 
-def record_key(record: dict) -> tuple:
-    return tuple("" if record.get(k) is None else record.get(k) for k in KEY)
+def _fallback(value):
+    """What ``json.dumps`` cannot write, as text: metadata (a packing's attributes, a
+    library's version object) must never cost the results (bytes are decoded, anything else
+    is its ``str``)."""
+    if isinstance(value, (bytes, bytearray, np.bytes_)):
+        return bytes(value).decode("utf-8", errors="replace")
+    if isinstance(value, (set, frozenset)):
+        return sorted(_plain(list(value)), key=str)
+    return str(value)
 
 
-def to_csv(records: list[dict]) -> str:
+def to_json(data) -> str:
+    """``data`` as JSON text: numpy values as plain numbers, non-finite floats as None or
+    "inf", anything else JSON cannot hold as text (:func:`_fallback`)."""
+    return json.dumps(_plain(data), indent=1, default=_fallback)
+
+
+def check_records(path, records) -> list[dict]:
+    """The records of an earlier results.json, refused (an InputError naming the record and
+    its field) unless each is a table whose key fields have their types: a tampered or
+    foreign file must not stop a run with a traceback, nor resume from nonsense."""
+    from granfem.errors import InputError
+
+    if not isinstance(records, list):
+        raise InputError(path, "records", "a list of records (a results.json written by "
+                         "granfem)")
+    for i, rec in enumerate(records):
+        where = f"records[{i}]"
+        if not isinstance(rec, dict):
+            raise InputError(path, where, f"a table (a record), got {type(rec).__name__}")
+        ratio = rec.get("kt_over_kn")
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or \
+                not np.isfinite(ratio) or ratio < 0:
+            raise InputError(path, f"{where}.kt_over_kn", f"a finite ratio >= 0, got "
+                             f"{str(ratio)[:80]!r}")
+        if not isinstance(rec.get("method"), str):
+            raise InputError(path, f"{where}.method", f"a method name, got "
+                             f"{str(rec.get('method'))[:80]!r}")
+        order = rec.get("order")
+        if order is not None and (isinstance(order, bool) or not isinstance(order, int)):
+            raise InputError(path, f"{where}.order", f"an integer or null, got "
+                             f"{str(order)[:80]!r}")
+        for name in ("predictor", "stiffness"):
+            if rec.get(name) is not None and not isinstance(rec[name], str):
+                raise InputError(path, f"{where}.{name}", f"a name or null, got "
+                                 f"{str(rec[name])[:80]!r}")
+        flags = rec.get("flags")
+        if flags is not None and not (isinstance(flags, list)
+                                      and all(isinstance(f, str) for f in flags)):
+            raise InputError(path, f"{where}.flags", "a list of strings")
+    return records
+
+
+def record_key(record: dict, key_columns) -> tuple:
+    """A record's identity: its values of ``key_columns`` ("" where it has none); the
+    ratio is kept as the exact float (two ratios are one only if equal)."""
+    return tuple("" if record.get(k) is None else record.get(k) for k in key_columns)
+
+
+def to_csv(records: list[dict], columns) -> str:
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for rec in records:
-        row = {k: ("" if rec.get(k) is None else rec[k]) for k in COLUMNS}
+        row = {k: ("" if rec.get(k) is None else rec[k]) for k in columns}
         row["flags"] = "; ".join(rec.get("flags") or [])
         writer.writerow(row)
     return buf.getvalue()
 
 
-def write_results(out_dir, records: list[dict], metadata: dict) -> None:
-    """Write results.json first and results.csv second, each atomically."""
+def write_results(out_dir, records: list[dict], metadata: dict, columns) -> None:
+    """Write results.json first and results.csv (``columns``) second, each atomically."""
     out_dir = Path(out_dir)
-    atomic_write(out_dir / "results.json",
-                 json.dumps(_plain({"metadata": metadata, "records": records}), indent=1))
-    atomic_write(out_dir / "results.csv", to_csv(records))
+    atomic_write(out_dir / "results.json", to_json({"metadata": metadata, "records": records}))
+    write_csv(out_dir, records, columns)
+
+
+def write_csv(out_dir, records: list[dict], columns) -> None:
+    """results.csv alone (also to rebuild it from results.json's records)."""
+    atomic_write(Path(out_dir) / "results.csv", to_csv(records, columns))

@@ -29,22 +29,18 @@ import os
 import time
 from pathlib import Path
 
-import numba
-
 from granfem.packing.checkpoint import Progress, load_checkpoint, restore, save_checkpoint
 from granfem.packing.dem import DEM
 from granfem.packing.gas import initial_gas
 from granfem.packing.io import Packing
-from granfem.packing.params import resolve_params
+from granfem.packing.params import GenerationError, resolve_params
 from granfem.packing.search import PressureSearch, relax
 from granfem.packing.stages import compress, generator_versions, to_packing
 
 
 def make_dem(p, x, r, box) -> DEM:
     kn = p["kn"]
-    threads = int(p.get("threads", 1))
-    if threads > 1:
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    threads = int(p.get("threads", 1))  # numba's count: granfem.solvers.threads
     return DEM(x, r, box, kn=kn, kt=p["kt_ratio"] * kn, mu=p["mu"], dt_frac=p["dt_frac"],
                skin=0.25 * p["mean_diameter"], threads=threads)
 
@@ -67,8 +63,8 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm
     t0 = time.time()
     dem, search, stage = None, None, "start"
     if checkpoint is not None and Path(checkpoint).exists():
-        meta, snaps = load_checkpoint(Path(checkpoint))
-        if meta["params"] == p:
+        meta, snaps = load_checkpoint(Path(checkpoint), p)  # another set's: an error
+        if meta is not None:
             dem = make_dem(p, *initial_gas(p))
             restore(dem, snaps["dem"])
             dem.steps, stage, info = meta["steps"], meta["stage"], meta["info"]
@@ -91,8 +87,11 @@ def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm
         compress(dem, p, prog)
         save(search)
     if not search.run(checkpoint=save):
-        raise RuntimeError(f"no static state within {p['p_tol']:.0%} of P = {p['pressure']} "
-                           f"after {len(search.history)} relaxations: {search.history[-3:]}")
+        raise GenerationError("generate", "max_iterations", f"a static state within "
+                              f"{p['p_tol']:.0%} of P = {p['pressure']}: none after "
+                              f"{len(search.history)} relaxations (last: "
+                              f"{search.history[-1] if search.history else None}); raise "
+                              f"max_iterations or max_relax_steps, or loosen p_tol or tol")
     elapsed = time.time() - t0
     packing = to_packing(dem, p, elapsed=elapsed, history=search.history)
     prog(f"done in {elapsed:.1f}s, {dem.steps} steps: N {p['n']} Gamma "

@@ -17,8 +17,9 @@ import numpy as np
 
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
-from granfem.packing.params import PROTOCOL_VERSION
+from granfem.packing.params import PROTOCOL_VERSION, GenerationError
 from granfem.packing.statistics import packing_statistics
+from granfem.solvers.threads import threading_metadata
 
 if TYPE_CHECKING:  # the engines: granfem's DEM, or LAMMPS's LammpsDEM with the same methods
     from granfem.packing.dem import DEM
@@ -48,8 +49,8 @@ def _compress_stage(dem: DEM, p, progress, label, edot, alpha, eta_end=None, p_e
         if eta_end is not None and eta >= eta_end * (1 - 1e-12):
             return
         if eta > 0.95:
-            raise RuntimeError(f"compression{label} reached eta 0.95 without its end "
-                               f"(pressure {p_end}, eta {eta_end})")
+            raise GenerationError("generate", "pressure", f"an end the compression{label} "
+                                  f"reaches below eta 0.95 (pressure {p_end}, eta {eta_end})")
 
 
 def compress(dem: DEM, p, progress):
@@ -79,6 +80,7 @@ def to_packing(dem: DEM, p: dict, elapsed=0.0, history=(), generator="granfem.pa
     filter's mask, the parameters, the generator's versions and the statistics."""
     contacts, shift, fn, ft = dem.contacts()
     attrs = {"generator": generator, "params": p, "generator_versions": generator_versions(),
+             "threading": threading_metadata(),
              "relaxations": list(history), "steps": int(dem.steps),
              "time_s": float(elapsed), "force_convention":
                  "fn > 0 repulsive normal force; ft = f.t with f the force on p by q, "
