@@ -7,10 +7,12 @@ benchmark or experiment can rot unseen: each one in its own process, under a tim
 - Every ``granfem`` import of a script, also those inside functions that ``--help`` never
   reaches, names a module and a name that exist (read with ast); so does an import of a
   sibling script (``scripts/experiments/isostatic.py`` uses ``stability.py``).
+- ``measure_memory.py`` (no --help) reads a 2,000-disk LAMMPS dump in a child process.
 - ``run.sh`` runs (install check, then ``python -m granfem --help`` under mpiexec);
   ``install.sh`` runs through it; ``test.sh`` is the command that runs this suite, so it is
-  only parsed (``bash -n``) here. ``check_paraview.py`` needs ParaView's pvbatch: skipped
-  where pvbatch is not installed.
+  only parsed (``bash -n``) here, as is ``bench_threading_layers.sh`` (minutes of paired
+  runs writing into scripts/results/; the script it times, bench_dem_step.py, runs above).
+  ``check_paraview.py`` needs ParaView's pvbatch: skipped where pvbatch is not installed.
 
 The list of scripts is read from the folder: a new script without an entry in ``RUNS``
 fails ``test_every_script_is_covered``. Runs on one rank (the scripts start their own
@@ -29,7 +31,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from mpi4py import MPI
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ROOT / "scripts"
@@ -46,9 +47,11 @@ RUNS: dict[str, list[str]] = {
     "bench_lammps.py": HELP,
     "bench_relaxation.py": HELP,
     "bench_subassembly.py": HELP,
+    "bench_threading_layers.sh": ["bash", "-n"],
     "bench_trade.py": HELP,
     "check_paraview.py": ["pvbatch"],
     "install.sh": ["bash", "-n"],
+    "measure_memory.py": ["text", "100"],  # no --help: reads a 2,000-disk dump in a child
     "run.sh": ["bash", "{script}", "--help"],
     "test.sh": ["bash", "-n"],
     "update_references.py": HELP,
@@ -64,11 +67,12 @@ RUNS: dict[str, list[str]] = {
     "experiments/servo_route.py": HELP,
     "experiments/stability.py": HELP,
 }
+# what the output of a run that is not --help must hold
+OUTPUT = {"measure_memory.py": '"status": 0,'}
 # runs at a tiny size as well as --help: (name, arguments, text the output must hold)
 TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135")]
 
-pytestmark = pytest.mark.skipif(MPI.COMM_WORLD.Get_size() > 1,
-                                reason="the scripts start their own processes: one rank")
+pytestmark = pytest.mark.serial  # the scripts start their own processes: one rank
 
 
 def scripts() -> list[str]:
@@ -135,6 +139,7 @@ def test_script_runs(results, name):
     assert out.returncode == 0, (name, out.stdout[-2000:], out.stderr[-2000:])
     if RUNS[name][-1:] == ["--help"]:
         assert "usage" in out.stdout.lower(), (name, out.stdout[-2000:])
+    assert OUTPUT.get(name, "") in out.stdout, (name, out.stdout[-2000:])
 
 
 @pytest.mark.parametrize("name, args, expected", TINY, ids=[t[0] for t in TINY])
