@@ -19,8 +19,8 @@ from pathlib import Path
 from granfem.errors import InputError
 from granfem.keys import Key
 from granfem.methods import registry
+from granfem.model.dimension import QUANTITIES
 from granfem.model.element import LEVER_ARMS
-from granfem.model.loadings import QUANTITIES
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "packing": {

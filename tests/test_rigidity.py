@@ -14,7 +14,8 @@ from granfem.model import rigidity
 from granfem.model.network import build_network
 from granfem.packing.io import Packing, read_packing
 from granfem.packing.lattice import perturbed_lattice
-from granfem.solvers.system import ContactLaw, GlobalSystem
+from granfem.solvers.assembly import ContactLaw
+from granfem.solvers.petsc import GlobalSystem
 
 pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
 
