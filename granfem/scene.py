@@ -28,7 +28,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                     "a LAMMPS dump (.dump, .lammpstrj) or an 'x y r' text file (.txt, .csv, "
                     ".dat, .xyr); give either file or [packing.generate]"),
         "generate": Key("table", None, "[packing.generate] table: make the packing with "
-                        "granfem's DEM (keys of granfem.packing.generate, e.g. preset = "
+                        "granfem's DEM (keys of granfem.generator.generate, e.g. preset = "
                         "'G353', n = 2000, seed = 1); cached in cache_dir by its parameters"),
         "cache_dir": Key("path", "packings", "where generated packings are cached (relative "
                          "to the scene; outside the output folder, so that scenes share them; "
@@ -167,7 +167,7 @@ def _check_values(src, scene):
         raise InputError(src, "packing.file", "either a packing file or a [packing.generate] "
                          "table, not both or neither")
     if pk["generate"] is not None:
-        from granfem.packing.params import resolve_params  # no numba
+        from granfem.generator.params import resolve_params  # no numba
         try:
             pk["generate"] = resolve_params(pk["generate"])
         except ValueError as exc:

@@ -61,7 +61,7 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
     a failure on any rank is an error on every rank."""
     pk = scene["packing"]
     if pk["generate"] is not None:
-        from granfem.packing.generate import generate_cached
+        from granfem.generator.generate import generate_cached
 
         if pk["generate"].get("engine") == "lammps":  # collective: LAMMPS runs on every rank
             path = str(generate_cached(pk["generate"], pk["cache_dir"], comm=comm))

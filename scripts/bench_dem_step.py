@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Benchmark: cost of one FIRE step of the DEM (granfem.packing.dem) against an older version
+"""Benchmark: cost of one FIRE step of the DEM (granfem.generator.dem) against an older version
 of the same module, at several thread counts, and against LAMMPS, in one run (not a test).
 
     .venv/bin/python scripts/bench_dem_step.py --packing inputs/packing_G353_N50000.h5 \
@@ -11,7 +11,7 @@ of the same module, at several thread counts, and against LAMMPS, in one run (no
 The packing is compressed affinely by 0.2 % in packing fraction (so that it relaxes) and
 advanced by FIRE with uniform masses at dt_max = 3 dt0, as in the generator's relaxations,
 alternately with the working tree's module at each ``--threads`` count (NUMBA_NUM_THREADS
-must allow the largest), with ``granfem/packing/dem.py`` as of the git revision ``--ref``
+must allow the largest), with ``granfem/generator/dem.py`` as of the git revision ``--ref``
 (loaded from ``git show``; serial), and with LAMMPS (``--lammps``: the generator's LAMMPS
 engine, gran/hooke/history, nve/sphere with viscous damping, on the ranks of the run).
 Prints milliseconds per step for each, best of ``--repeat``, and numba's threading layer
@@ -37,16 +37,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from granfem.packing import dem as dem_now  # noqa: E402
+from granfem.generator import dem as dem_now  # noqa: E402
+from granfem.generator.search import scale_to  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
-from granfem.packing.search import scale_to  # noqa: E402
 from granfem.packing.tiling import tile  # noqa: E402
 from granfem.solvers.threads import threading_metadata  # noqa: E402
 
 
 def module_at(revision: str):
     source = subprocess.run(["git", "-C", str(ROOT), "show",
-                             f"{revision}:granfem/packing/dem.py"],
+                             f"{revision}:granfem/generator/dem.py"],
                             check=True, capture_output=True, text=True).stdout
     path = Path(tempfile.mkdtemp()) / f"dem_{revision}.py"
     path.write_text(source)
@@ -68,7 +68,7 @@ def relaxing_system(module, packing, frac):
 def lammps_system(packing, frac):
     from mpi4py import MPI
 
-    from granfem.packing.lammps import LammpsDEM
+    from granfem.generator.lammps import LammpsDEM
 
     p = packing.attrs["params"]
     dem = LammpsDEM(packing.x, packing.r, packing.box, kn=p["kn"], kt=p["kt_ratio"] * p["kn"],

@@ -20,7 +20,7 @@ from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from granfem.packing.generate import generate  # noqa: E402
+from granfem.generator.generate import generate  # noqa: E402
 from granfem.packing.io import write_packing  # noqa: E402
 
 

@@ -28,8 +28,8 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 from mpi4py import MPI  # noqa: E402
 
+from granfem.generator.protocol import generate  # noqa: E402
 from granfem.packing.io import write_packing  # noqa: E402
-from granfem.packing.protocol import generate  # noqa: E402
 
 KEYS = ("coordination", "packing_fraction", "packing_fraction_nonrattlers",
         "rattlers_no_contact", "rattlers_after_filtering", "filter_removed_percent",

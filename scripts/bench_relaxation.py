@@ -3,7 +3,7 @@ pressure servo on the box (why the generator's fixed-box search is slow near jam
 what could finish it faster).
 
 The shipped (static) packing is compressed affinely by ``--frac`` in packing fraction and
-relaxed with FIRE (uniform masses, as in granfem.packing.generate) until
+relaxed with FIRE (uniform masses, as in granfem.generator.generate) until
 max |resultant| / mean normal force <= ``--tol``:
 
 - ``fixed``: at fixed box (what the generator's search does after each rescaling; the
@@ -27,10 +27,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from granfem.packing.dem import DEM  # noqa: E402
+from granfem.generator.dem import DEM  # noqa: E402
+from granfem.generator.params import DEFAULTS  # noqa: E402
+from granfem.generator.search import scale_to  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
-from granfem.packing.params import DEFAULTS  # noqa: E402
-from granfem.packing.search import scale_to  # noqa: E402
 
 
 def relax(packing, frac, gain, target, tol, budget, chunk=1000):

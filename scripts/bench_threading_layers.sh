@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # numba's threading layers (workqueue, omp, tbb) on the DEM's threaded kernels
-# (granfem/packing/dem_parallel.py through scripts/bench_dem_step.py: FIRE relaxation steps of
+# (granfem/generator/dem_parallel.py through scripts/bench_dem_step.py: FIRE relaxation steps of
 # the 2,000-disk G353 packing tiled 2 x 2, 8,000 disks, 2 threads), paired A B A B by
 # /work/shared/tools/pairtime.py, quiet and beside a busy process (one core of a Python loop),
 # and the threads per rank under mpiexec -n 2 (2 threads each, as the user's

@@ -50,9 +50,9 @@ def scene_text(case: dict, tile: int, out: Path) -> str:
 
 DEM = """
 import sys
-from granfem.packing.params import resolve_params
-from granfem.packing.protocol import make_dem
-from granfem.packing.gas import initial_gas
+from granfem.generator.params import resolve_params
+from granfem.generator.protocol import make_dem
+from granfem.generator.gas import initial_gas
 p = resolve_params({"n": int(sys.argv[1])})
 dem = make_dem(p, *initial_gas(p))
 dem.set_masses(uniform=False)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from granfem.errors import InputError
-from granfem.packing.checkpoint import load_checkpoint, save_checkpoint
-from granfem.packing.gas import initial_gas
-from granfem.packing.generate import default_checkpoint, main
-from granfem.packing.params import params_digest, resolve_params
-from granfem.packing.protocol import generate, make_dem
+from granfem.generator.checkpoint import load_checkpoint, save_checkpoint
+from granfem.generator.gas import initial_gas
+from granfem.generator.generate import default_checkpoint, main
+from granfem.generator.params import params_digest, resolve_params
+from granfem.generator.protocol import generate, make_dem
 
 pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
 

@@ -1,14 +1,14 @@
-"""The DEM engine (granfem.packing.dem): conservation, the linear contact law, Coulomb, servo."""
+"""The DEM engine (granfem.generator.dem): conservation, the linear contact law, Coulomb, servo."""
 
 import math
 
 import numpy as np
 import pytest
 
-from granfem.packing.dem import DEM
-from granfem.packing.gas import initial_gas
+from granfem.generator.dem import DEM
+from granfem.generator.gas import initial_gas
+from granfem.generator.params import resolve_params
 from granfem.packing.neighbours import neighbour_pairs
-from granfem.packing.params import resolve_params
 
 pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
 
@@ -49,7 +49,7 @@ def test_momentum_conserved_without_damping(threads):
 @pytest.mark.parametrize("threads", [1, 2])
 def test_two_disk_collision_linear_law(threads):
     """Head-on elastic collision: duration pi sqrt(m*/kn), max overlap v sqrt(m*/kn), with
-    the serial and the threaded step (granfem.packing.dem_parallel)."""
+    the serial and the threaded step (granfem.generator.dem_parallel)."""
     r = np.array([0.5, 0.5])
     box = np.array([20.0, 20.0])
     v0 = 1e-2

@@ -6,9 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from granfem.model.equilibrium import residual
-from granfem.packing.filtering import filter_contacts
-from granfem.packing.generate import (
+from granfem.generator.generate import (
     contact_distribution,
     generate,
     generate_cached,
@@ -16,8 +14,10 @@ from granfem.packing.generate import (
     params_key,
     stored_contact_forces,
 )
+from granfem.generator.protocol import generator_versions
+from granfem.model.equilibrium import residual
+from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
-from granfem.packing.protocol import generator_versions
 
 INPUTS = Path(__file__).resolve().parents[1] / "inputs"
 PAPER = {"G353": 3.53, "G408": 4.08, "G408f": 4.08, "G429": 4.29}
@@ -195,7 +195,7 @@ def test_generate_cached(tmp_path):
 
 
 def test_psd_moments():
-    from granfem.packing.generate import radii
+    from granfem.generator.generate import radii
 
     for psd in ("lognormal", "uniform"):
         d = 2 * radii(20000, psd, 1.0, 0.25, seed=0)
@@ -228,7 +228,7 @@ def test_psd_moments():
 def test_bad_generation_parameters_name_their_key(params, key):
     """Issue 13: every bad value is refused before a DEM step, with a one-line message that
     starts with the key (``mu = -1`` ran 300 s with G353 and was reset to 0 with G408)."""
-    from granfem.packing.params import GenerationParamError, resolve_params
+    from granfem.generator.params import GenerationParamError, resolve_params
 
     with pytest.raises(GenerationParamError) as err:
         resolve_params(params)
@@ -247,7 +247,7 @@ def test_bad_generation_parameter_in_a_scene_is_an_input_error(tmp_path):
 
 
 def test_generate_cli_refuses_bad_values(tmp_path, capsys):
-    from granfem.packing.generate import main
+    from granfem.generator.generate import main
 
     assert main(["--preset", "G353", "--mu", "-1", "-o", str(tmp_path / "p.h5")]) == 2
     err = capsys.readouterr().err
@@ -257,8 +257,8 @@ def test_generate_cli_refuses_bad_values(tmp_path, capsys):
 
 def test_frictionless_protocol_is_frictionless_and_cache_key_has_the_protocol_version(
         monkeypatch):
-    import granfem.packing.cache as cache
-    from granfem.packing.params import resolve_params
+    import granfem.generator.cache as cache
+    from granfem.generator.params import resolve_params
 
     p = resolve_params({"preset": "G408"})
     assert p["mu"] == 0.0 and p["kt_ratio"] == 0.0
@@ -271,7 +271,7 @@ def test_affine_pressure_slope_is_the_fixed_contact_derivative_and_bounds_the_re
     """dP/deta of an affine rescaling at fixed contacts, against finite differences, and
     above the slope of the relaxed (static) P(eta): the jammed-branch step of the frictionless
     search relies on this bound not to overshoot into the unjammed region."""
-    from granfem.packing.generate import affine_pressure_slope, make_dem, relax, scale_to
+    from granfem.generator.generate import affine_pressure_slope, make_dem, relax, scale_to
 
     packing = read_packing(INPUTS / "packing_G408_N2000.h5")
     p = packing.attrs["params"]
@@ -297,7 +297,7 @@ def test_first_jammed_relaxation_near_jamming_is_moved_above_it():
     ``jam_check_steps`` at a pressure below ``jam_overshoot`` x target has landed just above
     the jamming point, and the box is compressed by ``jam_bump`` (once); without
     ``from_above`` (or above that pressure) the box is left alone."""
-    from granfem.packing.generate import make_dem, relax, resolve_params, scale_to
+    from granfem.generator.generate import make_dem, relax, resolve_params, scale_to
 
     packing = read_packing(INPUTS / "packing_G408_N2000.h5")
     p = resolve_params(dict(packing.attrs["params"], tol=1e-12, max_relax_steps=10000,

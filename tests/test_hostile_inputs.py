@@ -149,7 +149,7 @@ def case_results_record_without_ratio(d):
     return _tampered(d, edit), ["results.json", "'records[0].kt_over_kn'"]
 
 
-GENERATE = ["-m", "granfem.packing.generate"]
+GENERATE = ["-m", "granfem.generator.generate"]
 NO_STATIC = ["--n", "30", "--params", '{"max_iterations": 1, "max_relax_steps": 10}']
 
 
@@ -370,8 +370,8 @@ def test_the_log_names_the_generated_packings_cache_file(tmp_path, capsys):
     """A generated packing is written outside the output folder (packing.cache_dir): the log
     says where. The cache is filled beforehand (a lattice under the cache's name), so that
     no DEM runs."""
-    from granfem.packing.cache import params_key
-    from granfem.packing.params import resolve_params
+    from granfem.generator.cache import params_key
+    from granfem.generator.params import resolve_params
     from granfem.study import run
 
     (tmp_path / "s.toml").write_text(GENERATE_SCENE)

@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("lammps")
 
-from granfem.packing.generate import generate, packing_statistics  # noqa: E402
+from granfem.generator.generate import generate, packing_statistics  # noqa: E402
 from granfem.packing.io import read_packing, write_packing  # noqa: E402
 
 
@@ -16,7 +16,7 @@ def test_lammps_engine_small_packing(preset, coordination, comm, shared_tmp):
     packing = generate({"preset": preset, "n": 300, "seed": 3, "engine": "lammps"},
                        progress=False, comm=comm)
     a = packing.attrs
-    assert a["generator"] == "granfem.packing.lammps" and a["lammps_ranks"] == comm.size
+    assert a["generator"] == "granfem.generator.lammps" and a["lammps_ranks"] == comm.size
     assert a["stat_residual"] <= 1e-6  # Section 4, from the forces LAMMPS wrote
     assert abs(a["stat_pressure"] / a["params"]["pressure"] - 1) <= a["params"]["p_tol"]
     assert abs(a["stat_coordination"] - coordination) <= 0.15  # 300 disks: a wide band

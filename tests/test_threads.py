@@ -19,9 +19,9 @@ from granfem.solvers.threads import NUMBA_LAYER, blas_threads, threads_per_rank
 # compression and FIRE, then the process's threading metadata as JSON on the last line
 DEM_RUN = """
 import json, sys
-from granfem.packing.dem import DEM
-from granfem.packing.gas import initial_gas
-from granfem.packing.params import resolve_params
+from granfem.generator.dem import DEM
+from granfem.generator.gas import initial_gas
+from granfem.generator.params import resolve_params
 from granfem.solvers.threads import threading_metadata
 
 steps = int(sys.argv[1])
@@ -121,10 +121,10 @@ def test_the_users_thread_counts_win_over_the_limit():
 
 def test_generated_packings_and_results_record_the_threads():
     """The generator's packing attributes carry the layer numba ran and the thread counts."""
-    from granfem.packing.dem import DEM
-    from granfem.packing.gas import initial_gas
-    from granfem.packing.params import resolve_params
-    from granfem.packing.protocol import to_packing
+    from granfem.generator.dem import DEM
+    from granfem.generator.gas import initial_gas
+    from granfem.generator.params import resolve_params
+    from granfem.generator.protocol import to_packing
     from granfem.solvers.threads import numba_layer_in_use, threading_metadata
 
     p = resolve_params({"n": 200, "eta0": 0.6, "seed": 3})

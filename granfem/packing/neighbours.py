@@ -1,7 +1,7 @@
 """Periodic neighbour search of the DEM: wrapping, nearest image, cell lists.
 
 ``neighbour_pairs`` lists the pairs (i < j) whose nearest-image distance is below
-r_i + r_j + a margin (the Verlet skin of :mod:`granfem.packing.dem`, or a contact tolerance of
+r_i + r_j + a margin (the Verlet skin of :mod:`granfem.generator.dem`, or a contact tolerance of
 :mod:`granfem.packing.readers`); the numba helpers are shared with the force loop.
 """
 

@@ -29,8 +29,8 @@ def network(path: str, filtering: bool = True):
 def statistics(path: str) -> dict:
     """Section 4's numbers: N, Γ after rattlers and filtering, η, rattlers (particles without
     contacts, the paper's count, and after filtering), contacts removed by filtering, fabric
-    anisotropy, P/kn and the residual of the stored forces (granfem.packing.statistics)."""
-    from granfem.packing.statistics import packing_statistics  # may move: imported on use
+    anisotropy, P/kn and the residual of the stored forces (granfem.generator.statistics)."""
+    from granfem.generator.statistics import packing_statistics  # may move: imported on use
 
     s = packing_statistics(packing(path))
     keys = ("N", "coordination", "packing_fraction", "packing_fraction_active",
@@ -45,7 +45,7 @@ def statistics(path: str) -> dict:
 
 def contact_distribution(path: str, bins_deg: float = 1.0):
     """E(theta) (Fig. 3) of the filtered contacts: (bin centres, E), 1 degree bins."""
-    from granfem.packing.statistics import contact_distribution as distribution
+    from granfem.generator.statistics import contact_distribution as distribution
 
     return distribution(packing(path), bins_deg=bins_deg, filtered=True)
 

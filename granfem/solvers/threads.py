@@ -10,7 +10,7 @@ one of two cores (issue 25). Measured on the threaded kernels at 8,000 disks on 
 4-10x slower than workqueue and its processes did not exit within 60-120 s after their work;
 OpenMP, whose threads spin before they sleep, did not finish 1,100 steps in 60 s beside a busy
 process; so :data:`NUMBA_LAYER`. numba starts its threads when the DEM's stepping kernel
-loads (it holds the threaded path), in serial runs too: :mod:`granfem.packing.dem_parallel`
+loads (it holds the threaded path), in serial runs too: :mod:`granfem.generator.dem_parallel`
 asks for the layer on import. A user's ``NUMBA_THREADING_LAYER`` wins.
 :func:`threading_metadata` records the layer numba loaded and the thread counts.
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Experiment (not a test): a quenched-dynamics relaxation for the LAMMPS engine's frictional
-states, against its viscous damping (``granfem.packing.lammps.RELAX_DAMPING``).
+states, against its viscous damping (``granfem.generator.lammps.RELAX_DAMPING``).
 
     .venv/bin/python scripts/experiments/lammps_quench_experiment.py --n 500 --dt 1 --baseline \
         --max-relax-steps 20000 --trace --out scripts/results/lammps_quench_N500.jsonl
@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-import granfem.packing.lammps as engine
-from granfem.packing.protocol import generate
+import granfem.generator.lammps as engine
+from granfem.generator.protocol import generate
 
 
 class QuenchedLammpsDEM(engine.LammpsDEM):

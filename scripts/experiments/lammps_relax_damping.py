@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Experiment (not a test): the LAMMPS engine's frictional relaxation against its viscous
-damping (``granfem.packing.lammps.RELAX_DAMPING``, in units of sqrt(kn m_mean)) and its time
+damping (``granfem.generator.lammps.RELAX_DAMPING``, in units of sqrt(kn m_mean)) and its time
 step (``--dt``, in units of dt0; the engine relaxes at dt0).
 
     .venv/bin/python scripts/experiments/lammps_relax_damping.py --n 2000 \
@@ -21,8 +21,8 @@ import argparse
 import json
 import time
 
-import granfem.packing.lammps as lammps_engine
-from granfem.packing.protocol import generate
+import granfem.generator.lammps as lammps_engine
+from granfem.generator.protocol import generate
 
 
 class SteppedLammpsDEM(lammps_engine.LammpsDEM):

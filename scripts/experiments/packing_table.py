@@ -17,9 +17,9 @@ import glob
 import sys
 from pathlib import Path
 
+from granfem.generator.plotting import plot_contact_distribution
+from granfem.generator.statistics import packing_statistics
 from granfem.packing.io import read_packing
-from granfem.packing.plotting import plot_contact_distribution
-from granfem.packing.statistics import packing_statistics
 
 PAPER = {"G353": "Γ 3.53, η 0.756, rattlers 8 %, filtering removed 1.5 %",
          "G408": "Γ 4.08, η 0.829, rattlers 2 %, filtering removed 0.3 %",

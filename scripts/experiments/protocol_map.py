@@ -5,7 +5,7 @@
         CONFIGS.json OUT.jsonl \
         [--n 8000] [--seeds 1 2 3]
 
-CONFIGS.json is a list of generation parameter sets (``granfem.packing.params``; each may carry
+CONFIGS.json is a list of generation parameter sets (``granfem.generator.params``; each may carry
 a ``"label"``); every set is generated for every seed, one after the other on one core, and
 one JSON line per run is appended to OUT.jsonl: the parameters, the statistics (coordination
 after rattlers and filtering, packing fractions, rattlers, filtered fraction, pressure,
@@ -24,7 +24,7 @@ from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from granfem.packing.protocol import generate  # noqa: E402
+from granfem.generator.protocol import generate  # noqa: E402
 
 KEYS = ("coordination", "packing_fraction", "packing_fraction_nonrattlers",
         "rattlers_no_contact", "rattlers_after_filtering", "filter_removed_percent", "pressure",

@@ -6,7 +6,7 @@
         --variants base fine_near slope07 jam3k all --out scripts/results/search_G408_N8000.jsonl
 
 G408 spends most of its steps in the relaxations of the pressure search
-(:mod:`granfem.packing.search`) after the first jammed state; each restarts FIRE from rest.
+(:mod:`granfem.generator.search`) after the first jammed state; each restarts FIRE from rest.
 The variants change how the search picks its next state, nothing in the DEM:
 
 * ``base``: the shipped search;
@@ -36,9 +36,9 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from granfem.packing import protocol  # noqa: E402
-from granfem.packing.generate import generate  # noqa: E402
-from granfem.packing.search import PressureSearch, is_jammed  # noqa: E402
+from granfem.generator import protocol  # noqa: E402
+from granfem.generator.generate import generate  # noqa: E402
+from granfem.generator.search import PressureSearch, is_jammed  # noqa: E402
 
 FINE_NEAR = 0.3
 SLOPE_FACTOR = 0.7

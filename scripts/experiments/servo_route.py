@@ -24,11 +24,11 @@ import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from granfem.packing.gas import initial_gas  # noqa: E402
-from granfem.packing.params import resolve_params  # noqa: E402
-from granfem.packing.protocol import make_dem  # noqa: E402
-from granfem.packing.search import PressureSearch  # noqa: E402
-from granfem.packing.stages import _compress_stage, set_friction, to_packing  # noqa: E402
+from granfem.generator.gas import initial_gas  # noqa: E402
+from granfem.generator.params import resolve_params  # noqa: E402
+from granfem.generator.protocol import make_dem  # noqa: E402
+from granfem.generator.search import PressureSearch  # noqa: E402
+from granfem.generator.stages import _compress_stage, set_friction, to_packing  # noqa: E402
 
 ROUTES = [  # (label, mu, pressure, frozen, relax_mu)
     ("servo mu 0.5", 0.5, 5e-3, False, None),

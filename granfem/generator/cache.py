@@ -7,9 +7,9 @@ import hashlib
 import json
 from pathlib import Path
 
+from granfem.generator.params import PROTOCOL_VERSION, resolve_params
+from granfem.generator.protocol import generate
 from granfem.packing.io import write_packing
-from granfem.packing.params import PROTOCOL_VERSION, resolve_params
-from granfem.packing.protocol import generate
 
 
 def params_key(params: dict) -> str:

@@ -4,7 +4,7 @@ The work is cut into a fixed number of blocks (the thread count): the pairs of t
 into contiguous ranges, the particles likewise. Each block accumulates its forces, moments and
 stress into its own arrays, which are then summed in block order, so a run is deterministic
 for a given thread count (and the same physics as the serial kernels of
-:mod:`granfem.packing.dem_forces` and :mod:`granfem.packing.dem`: only the order of the
+:mod:`granfem.generator.dem_forces` and :mod:`granfem.generator.dem`: only the order of the
 floating-point sums differs). numba's threading layer is granfem's choice
 (:mod:`granfem.solvers.threads`), made on import, before any of these kernels can run.
 """
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from granfem.packing.dem_forces import frictional_pairs
-from granfem.packing.fire import FireAction, fire_mixing, fire_update, fire_velocities
+from granfem.generator.dem_forces import frictional_pairs
+from granfem.generator.fire import FireAction, fire_mixing, fire_update, fire_velocities
 from granfem.packing.neighbours import _wrap_one, drift
 from granfem.solvers.threads import choose_numba_layer
 
@@ -30,7 +30,7 @@ def blocks(n: int, nb: int) -> np.ndarray:
 @njit(cache=True, parallel=True)
 def forces_blocked(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, update_ut,
                    F, T, fn_out, ft_out, sig, pair_blocks, Fp, Tp, sp):
-    """Forces, moments and stress (Eq. 2) as :func:`granfem.packing.dem_forces._forces`,
+    """Forces, moments and stress (Eq. 2) as :func:`granfem.generator.dem_forces._forces`,
     with the pairs in ``pair_blocks`` ranges; ``Fp`` (nb, n, 2), ``Tp`` (nb, n), ``sp`` (nb, 5)
     the blocks' scratch. Returns the number of contacts."""
     nb = pair_blocks.shape[0] - 1
@@ -73,7 +73,7 @@ def forces_blocked(x, v, w, r, m, box, edot, pi, pj, ut, kn, kt, mu, zeta, dt, u
 
 @njit(cache=True, parallel=True)
 def move_blocked(x, v, disp, box, edot, dt, particle_blocks, scratch):
-    """:func:`granfem.packing.dem._move` by particle blocks; ``scratch`` (nb,)."""
+    """:func:`granfem.generator.dem._move` by particle blocks; ``scratch`` (nb,)."""
     nb = particle_blocks.shape[0] - 1
     s0 = 1.0 + edot[0] * dt
     s1 = 1.0 + edot[1] * dt
@@ -100,7 +100,7 @@ def move_blocked(x, v, disp, box, edot, dt, particle_blocks, scratch):
 @njit(cache=True, parallel=True)
 def kick_fire_blocked(v, w, r, m, inertia, F, T, dt, rotations, fire, fire_params,
                       particle_blocks, scratch):
-    """:func:`granfem.packing.dem._kick_fire` by particle blocks; ``scratch`` (nb, 3)."""
+    """:func:`granfem.generator.dem._kick_fire` by particle blocks; ``scratch`` (nb, 3)."""
     nb = particle_blocks.shape[0] - 1
     for b in prange(nb):
         pw = 0.0

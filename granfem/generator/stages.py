@@ -1,9 +1,9 @@
-"""The protocol's stages that every engine runs (granfem's DEM, :mod:`granfem.packing.dem`,
-and LAMMPS, :mod:`granfem.packing.lammps`): the compressions (the ``stages`` of
-:mod:`granfem.packing.params`, then to the target pressure) and the final state as a packing
+"""The protocol's stages that every engine runs (granfem's DEM, :mod:`granfem.generator.dem`,
+and LAMMPS, :mod:`granfem.generator.lammps`): the compressions (the ``stages`` of
+:mod:`granfem.generator.params`, then to the target pressure) and the final state as a packing
 file with its forces, filter mask, parameters, the generator's versions and statistics
-(:mod:`granfem.packing.statistics`). The run itself is
-:func:`granfem.packing.protocol.generate`.
+(:mod:`granfem.generator.statistics`). The run itself is
+:func:`granfem.generator.protocol.generate`.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ import llvmlite
 import numba
 import numpy as np
 
+from granfem.generator.params import PROTOCOL_VERSION, GenerationError
+from granfem.generator.statistics import packing_statistics
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
-from granfem.packing.params import PROTOCOL_VERSION, GenerationError
-from granfem.packing.statistics import packing_statistics
 from granfem.solvers.threads import threading_metadata
 
 if TYPE_CHECKING:  # the engines: granfem's DEM, or LAMMPS's LammpsDEM with the same methods
-    from granfem.packing.dem import DEM
+    from granfem.generator.dem import DEM
 
 
 def set_friction(dem: DEM, mu: float, kt: float):
@@ -74,7 +74,7 @@ def generator_versions() -> dict:
             "llvmlite": llvmlite.__version__, "numpy": np.__version__}
 
 
-def to_packing(dem: DEM, p: dict, elapsed=0.0, history=(), generator="granfem.packing.generate",
+def to_packing(dem: DEM, p: dict, elapsed=0.0, history=(), generator="granfem.generator.generate",
                extra_attrs=None) -> Packing:
     """The final state as a packing file: every geometric contact with its forces, the
     filter's mask, the parameters, the generator's versions and the statistics."""

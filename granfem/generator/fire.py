@@ -1,5 +1,5 @@
 """FIRE, the Fast Inertial Relaxation Engine (Bitzek et al., PRL 97, 170201, 2006): one
-controller for every caller (the DEM relaxation of :mod:`granfem.packing.dem` and the
+controller for every caller (the DEM relaxation of :mod:`granfem.generator.dem` and the
 fixed-topology relaxation of :mod:`granfem.packing.relax`).
 
 FIRE is damped dynamics whose velocities are mixed towards the force direction,

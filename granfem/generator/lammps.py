@@ -1,11 +1,11 @@
 """LAMMPS as the generator's DEM engine (``[packing.generate] engine = "lammps"``).
 
 Debian's ``python3-lammps`` / ``liblammps0`` (LAMMPS 29 Sep 2021, GRANULAR package, MPI) run
-the same protocol as the embedded numba DEM: the same gas (:mod:`granfem.packing.gas`), the
-same compression stages (:func:`granfem.packing.stages.compress`), the same pressure search
-and static criterion (:mod:`granfem.packing.search`, Section 4's residual of
+the same protocol as the embedded numba DEM: the same gas (:mod:`granfem.generator.gas`), the
+same compression stages (:func:`granfem.generator.stages.compress`), the same pressure search
+and static criterion (:mod:`granfem.generator.search`, Section 4's residual of
 :mod:`granfem.model.equilibrium`), through :class:`LammpsDEM`, an object with the interface
-of :class:`granfem.packing.dem.DEM` that drives a LAMMPS instance on a communicator
+of :class:`granfem.generator.dem.DEM` that drives a LAMMPS instance on a communicator
 (every rank of it calls the same methods). The final state is written by LAMMPS as a
 ``dump custom`` of the atoms and a ``dump local`` of the contacts with their forces, and read
 back with :func:`granfem.packing.readers.read_lammps_dump` (the contacts as LAMMPS saw them).
@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
+from granfem.generator.params import GenerationError
 from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import neighbour_pairs
-from granfem.packing.params import GenerationError
 
 _DEBUG = __import__("os").environ.get("GRANFEM_LAMMPS_SCREEN") == "1"
 CHECK_STEPS = 200  # the smallest interval of the residual checks (a gather of all atoms)
@@ -60,7 +60,7 @@ def _lammps(comm):
 
 
 class LammpsDEM:
-    """The subset of :class:`granfem.packing.dem.DEM` that the protocol uses, on LAMMPS."""
+    """The subset of :class:`granfem.generator.dem.DEM` that the protocol uses, on LAMMPS."""
 
     def __init__(self, x, r, box, *, kn=1.0, kt=0.5, mu=0.5, dt_frac=0.15, skin=None,
                  comm=None):
@@ -297,7 +297,7 @@ class LammpsDEM:
     def run(self, nsteps, *, damping="local", alpha=0.7, servo=None, p_target=0.0,
             servo_gain=0.0, edot_max=0.0, edot=None, check_every=0, stop_ratio=0.0,
             stop_p_tol=np.inf, stop_p_min=-np.inf, fire_dt_max=None):
-        """As :meth:`granfem.packing.dem.DEM.run` for ``servo`` None or "rate"."""
+        """As :meth:`granfem.generator.dem.DEM.run` for ``servo`` None or "rate"."""
         if servo == "pressure":
             raise NotImplementedError("the LAMMPS engine has no pressure servo")
         if damping == "fire" and self.kt == 0.0:
@@ -345,13 +345,13 @@ class LammpsDEM:
 
 
 def generate_lammps(p: dict, progress, comm=None):
-    """The protocol of :func:`granfem.packing.protocol.generate` with LAMMPS as the engine
+    """The protocol of :func:`granfem.generator.protocol.generate` with LAMMPS as the engine
     (on ``comm``, default MPI.COMM_WORLD); returns the packing on every rank."""
     import time
 
-    from granfem.packing.gas import initial_gas
-    from granfem.packing.search import PressureSearch
-    from granfem.packing.stages import compress, to_packing
+    from granfem.generator.gas import initial_gas
+    from granfem.generator.search import PressureSearch
+    from granfem.generator.stages import compress, to_packing
 
     if comm is None:
         from mpi4py import MPI
@@ -370,7 +370,7 @@ def generate_lammps(p: dict, progress, comm=None):
                                   f"within {p['p_tol']:.0%} of P = {p['pressure']}: none after "
                                   f"{len(search.history)} relaxations")
         packing = to_packing(_Frozen(dem), p, elapsed=time.time() - t0, history=search.history,
-                             generator="granfem.packing.lammps",
+                             generator="granfem.generator.lammps",
                              extra_attrs={"lammps_version": int(dem.lmp.version()),
                                           "lammps_ranks": int(comm.Get_size())})
         packing.attrs["contact_comparison"] = dem.last_comparison

@@ -1,25 +1,25 @@
-"""Generate the paper's packings (Section 4) with granfem's own DEM (:mod:`granfem.packing.dem`).
+"""Generate the paper's packings (Section 4) with granfem's own DEM (:mod:`granfem.generator.dem`).
 
 Protocol, in units of the mean diameter (1), kn (1) and density (1):
 
 1. *Gas*: N disks with lognormal radii (std/mean ``cv``) placed by random sequential addition
    in a square periodic box at packing fraction ``eta0`` (a dilute gas), at rest
-   (:mod:`granfem.packing.gas`).
-2. *Compressions*: the ``stages`` (:mod:`granfem.packing.params`), each with its own
+   (:mod:`granfem.generator.gas`).
+2. *Compressions*: the ``stages`` (:mod:`granfem.generator.params`), each with its own
    friction, rate and end (a packing fraction or a pressure), then the final compression:
    both axes shrink at the rate ``edot`` (local damping ``alpha``) with friction ``mu``
    (kt = kt_ratio kn) until the dynamic pressure reaches the target ``pressure``. A large mu
    and a fast compression freeze a loose network; frictionless disks go on to Gamma ~ 4 and
    above, set by the pressure.
 3. *Static equilibrium at the target pressure*: relaxations at fixed box and affine
-   rescalings (:mod:`granfem.packing.search`) until a state within ``p_tol`` of the target
+   rescalings (:mod:`granfem.generator.search`) until a state within ``p_tol`` of the target
    has Section 4's residual <= ``tol``.
 
 Contacts are never deleted: the file holds every geometric contact (overlap > 0) of the final
 state with its forces ``fn`` (> 0, repulsive) and ``ft`` (tangential component of the force
 on p along t = (-n_2, n_1)), and ``filter_keep`` (M,) bool, the Section 4 filter's mask
 (informative: the model applies the filter itself). Statistics
-(:mod:`granfem.packing.statistics`) and the versions of the generator (its protocol's and
+(:mod:`granfem.generator.statistics`) and the versions of the generator (its protocol's and
 numba's) are stored as attributes.
 """
 
@@ -29,13 +29,13 @@ import os
 import time
 from pathlib import Path
 
-from granfem.packing.checkpoint import Progress, load_checkpoint, restore, save_checkpoint
-from granfem.packing.dem import DEM
-from granfem.packing.gas import initial_gas
+from granfem.generator.checkpoint import Progress, load_checkpoint, restore, save_checkpoint
+from granfem.generator.dem import DEM
+from granfem.generator.gas import initial_gas
+from granfem.generator.params import GenerationError, resolve_params
+from granfem.generator.search import PressureSearch, relax
+from granfem.generator.stages import compress, generator_versions, to_packing
 from granfem.packing.io import Packing
-from granfem.packing.params import GenerationError, resolve_params
-from granfem.packing.search import PressureSearch, relax
-from granfem.packing.stages import compress, generator_versions, to_packing
 
 
 def make_dem(p, x, r, box) -> DEM:
@@ -46,18 +46,18 @@ def make_dem(p, x, r, box) -> DEM:
 
 
 def generate(params: dict | None = None, *, progress=True, checkpoint=None, comm=None) -> Packing:
-    """Generate a packing; ``params`` as in :data:`granfem.packing.params.DEFAULTS` (or
+    """Generate a packing; ``params`` as in :data:`granfem.generator.params.DEFAULTS` (or
     ``{'preset': 'G353', ...}``).
 
     ``checkpoint``: a path for periodic atomic checkpoints; when the file exists and was
     written for the same parameters, the run resumes from it. It is removed at the end.
-    ``engine = "lammps"`` runs the same protocol in LAMMPS (:mod:`granfem.packing.lammps`)
+    ``engine = "lammps"`` runs the same protocol in LAMMPS (:mod:`granfem.generator.lammps`)
     on the ranks of ``comm`` (default MPI.COMM_WORLD), every one of which calls this.
     """
     p = resolve_params(params)
     prog = progress if callable(progress) else Progress(enabled=bool(progress))
     if p["engine"] == "lammps":
-        from granfem.packing.lammps import generate_lammps
+        from granfem.generator.lammps import generate_lammps
 
         return generate_lammps(p, progress=prog, comm=comm)
     t0 = time.time()

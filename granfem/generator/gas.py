@@ -8,7 +8,7 @@ import math
 import numpy as np
 from numba import njit
 
-from granfem.packing.params import GenerationError
+from granfem.generator.params import GenerationError
 
 
 def radii(n, psd="lognormal", mean_diameter=1.0, cv=0.25, seed=0, d_max=0.0):

@@ -33,8 +33,8 @@ import math
 
 import numpy as np
 
-from granfem.packing.checkpoint import restore, snapshot
-from granfem.packing.dem import DEM
+from granfem.generator.checkpoint import restore, snapshot
+from granfem.generator.dem import DEM
 
 
 def scale_to(dem: DEM, eta: float):

@@ -17,7 +17,7 @@ Protocol keys (units: mean diameter 1, kn 1, density 1):
     compression to ``pressure``; ``mu`` and ``kt_ratio`` also hold in the relaxation to
     static equilibrium (``protocol = "frictionless"``: mu = kt = 0).
 ``threads``
-    threads of the numba DEM's step (:mod:`granfem.packing.dem_parallel`; 1: the serial
+    threads of the numba DEM's step (:mod:`granfem.generator.dem_parallel`; 1: the serial
     kernels). The physics is the same; the order of the force sums, hence the chaotic
     trajectory, depends on it, so a packing is reproduced bit for bit with the same value.
 """

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from granfem.generator.statistics import contact_distribution
 from granfem.packing.io import Packing
-from granfem.packing.statistics import contact_distribution
 
 
 def plot_contact_distribution(packing: Packing, path, title=None):

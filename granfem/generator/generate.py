@@ -1,14 +1,14 @@
 """The packing generator's entry points and command line.
 
 The generator is split by idea: parameters, presets and their validation
-(:mod:`granfem.packing.params`), the initial gas (:mod:`~granfem.packing.gas`), the
-compressions and the run (:mod:`~granfem.packing.protocol`), the pressure search
-(:mod:`~granfem.packing.search`), progress and checkpoints (:mod:`~granfem.packing.checkpoint`),
-statistics (:mod:`~granfem.packing.statistics`), plots (:mod:`~granfem.packing.plotting`),
-the cache (:mod:`~granfem.packing.cache`) and the LAMMPS backend
-(:mod:`~granfem.packing.lammps`). This module re-exports what callers use.
+(:mod:`granfem.generator.params`), the initial gas (:mod:`~granfem.generator.gas`), the
+compressions and the run (:mod:`~granfem.generator.protocol`), the pressure search
+(:mod:`~granfem.generator.search`), progress and checkpoints (:mod:`~granfem.generator.checkpoint`),
+statistics (:mod:`~granfem.generator.statistics`), plots (:mod:`~granfem.generator.plotting`),
+the cache (:mod:`~granfem.generator.cache`) and the LAMMPS backend
+(:mod:`~granfem.generator.lammps`). This module re-exports what callers use.
 
-Command line: ``python -m granfem.packing.generate --preset G353 --n 2000 -o out.h5``.
+Command line: ``python -m granfem.generator.generate --preset G353 --n 2000 -o out.h5``.
 """
 
 from __future__ import annotations
@@ -21,11 +21,10 @@ import tempfile
 from pathlib import Path
 
 from granfem.errors import GranfemError, InputError
-from granfem.packing.cache import generate_cached, params_key
-from granfem.packing.checkpoint import load_checkpoint
-from granfem.packing.gas import initial_gas, lognormal_radii, radii
-from granfem.packing.io import read_packing, write_packing
-from granfem.packing.params import (
+from granfem.generator.cache import generate_cached, params_key
+from granfem.generator.checkpoint import load_checkpoint
+from granfem.generator.gas import initial_gas, lognormal_radii, radii
+from granfem.generator.params import (
     DEFAULTS,
     PRESETS,
     PROTOCOL_VERSION,
@@ -33,14 +32,15 @@ from granfem.packing.params import (
     params_digest,
     resolve_params,
 )
-from granfem.packing.plotting import plot_contact_distribution
-from granfem.packing.protocol import generate, make_dem, to_packing
-from granfem.packing.search import affine_pressure_slope, relax, scale_to
-from granfem.packing.statistics import (
+from granfem.generator.plotting import plot_contact_distribution
+from granfem.generator.protocol import generate, make_dem, to_packing
+from granfem.generator.search import affine_pressure_slope, relax, scale_to
+from granfem.generator.statistics import (
     contact_distribution,
     packing_statistics,
     stored_contact_forces,
 )
+from granfem.packing.io import read_packing, write_packing
 
 __all__ = ["DEFAULTS", "PRESETS", "PROTOCOL_VERSION", "GenerationParamError",
            "affine_pressure_slope", "contact_distribution", "generate", "generate_cached",
@@ -76,7 +76,7 @@ def default_checkpoint(output, params: dict) -> Path:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m granfem.packing.generate",
+    ap = argparse.ArgumentParser(prog="python -m granfem.generator.generate",
                                  description="Generate a periodic 2D packing with granfem's DEM.")
     ap.add_argument("--preset", choices=sorted(PRESETS))
     ap.add_argument("--n", type=int)
@@ -95,7 +95,7 @@ def main(argv=None):
                     "beside the output, named by the parameters' digest")
     ap.add_argument("-o", "--output", required=True)
     a = ap.parse_args(argv)
-    prog = "python -m granfem.packing.generate"
+    prog = "python -m granfem.generator.generate"
     params = {k: v for k, v in vars(a).items()
               if v is not None and k not in ("plot", "checkpoint", "output", "params")}
     try:

@@ -1,7 +1,7 @@
 """Progress lines and atomic checkpoints of a generation (the DEM state and the search's).
 
 A checkpoint belongs to its parameters: it stores their digest
-(:func:`granfem.packing.params.params_digest`, which includes the protocol's version), and
+(:func:`granfem.generator.params.params_digest`, which includes the protocol's version), and
 :func:`load_checkpoint` refuses one of other parameters (an InputError naming the file)
 instead of starting afresh over it; a file that is not a checkpoint is refused the same
 way, never overwritten."""
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from granfem.errors import InputError
-from granfem.packing.dem import DEM
-from granfem.packing.params import params_digest
+from granfem.generator.dem import DEM
+from granfem.generator.params import params_digest
 
 
 class Progress:

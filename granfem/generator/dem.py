@@ -1,6 +1,6 @@
 """A 2D soft-disk Discrete Element Method (Cundall & Strack, 1979) in a periodic box.
 
-Contact law: :mod:`granfem.packing.dem_forces`.
+Contact law: :mod:`granfem.generator.dem_forces`.
 
 Time integration is leapfrog (velocities at half steps): move, rescale the box
 (``L <- L (1 + edot dt)`` with the positions mapped affinely; velocities are the fluctuating
@@ -9,7 +9,7 @@ non-viscous damping (``F - alpha |F| sign(v)`` per degree of freedom), viscous n
 damping, or FIRE (Bitzek et al., 2006) for the final relaxation to static equilibrium.
 Neighbours come from a Verlet list (cell lists of :mod:`granfem.packing.neighbours`, skin),
 rebuilt when the particles or the box have moved by more than the skin allows. FIRE is
-:mod:`granfem.packing.fire`'s; the static criterion is Section 4's measure
+:mod:`granfem.generator.fire`'s; the static criterion is Section 4's measure
 (:mod:`granfem.model.equilibrium`). The hot loops are numba-compiled.
 
 Units are the caller's; granfem's generator uses mean diameter 1, kn = 1, density 1
@@ -24,11 +24,10 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from granfem.model.equilibrium import residual
-from granfem.packing.dem_forces import _forces
-from granfem.packing.dem_parallel import blocks, forces_blocked, kick_fire_blocked, move_blocked
-from granfem.packing.equilibrium_kernels import residual_parts, section4_residual
-from granfem.packing.fire import (
+from granfem.generator.dem_forces import _forces
+from granfem.generator.dem_parallel import blocks, forces_blocked, kick_fire_blocked, move_blocked
+from granfem.generator.equilibrium_kernels import residual_parts, section4_residual
+from granfem.generator.fire import (
     FireAction,
     FireParams,
     fire_mixing,
@@ -36,6 +35,7 @@ from granfem.packing.fire import (
     fire_update,
     fire_velocities,
 )
+from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import _wrap, _wrap_one, drift, neighbour_pairs
 from granfem.solvers.threads import numba_threads
 
@@ -45,7 +45,7 @@ class Damping(IntEnum):
 
     NONE = 0  # undamped (energy-conserving) dynamics
     LOCAL = 1  # Cundall's local non-viscous damping, coefficient alpha
-    FIRE = 2  # FIRE (granfem.packing.fire), for relaxation to static equilibrium
+    FIRE = 2  # FIRE (granfem.generator.fire), for relaxation to static equilibrium
 
 
 class Servo(IntEnum):
@@ -190,9 +190,9 @@ def _run(x, v, w, r, m, inertia, box, pi, pj, ut, disp, box_build, skin, rmax,
          stop_p_tol, stop_p_min, r_mean, work):
     """Advance up to ``nsteps``; returns (steps done, :class:`Stop` reason).
 
-    ``fire`` (FIRE mode) is :mod:`granfem.packing.fire`'s state, updated in place.
+    ``fire`` (FIRE mode) is :mod:`granfem.generator.fire`'s state, updated in place.
     Convergence, tested every ``check_every`` steps: :func:`_static`. ``work``: the blocks
-    and scratch of the threaded kernels (:mod:`granfem.packing.dem_parallel`), or empty
+    and scratch of the threaded kernels (:mod:`granfem.generator.dem_parallel`), or empty
     arrays for the serial ones.
     """
     pair_blocks, particle_blocks, Fp, Tp, sp, s1, s3 = work

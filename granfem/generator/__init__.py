@@ -1,0 +1,13 @@
+"""The packing generator: makes periodic packings of disks as the paper's Section 4 describes,
+with granfem's own DEM (numba) or LAMMPS as the engine. It writes packings as data
+(:mod:`granfem.packing`) and measures them with the model's Section 4 residual
+(:mod:`granfem.model.equilibrium`): it sits above both, and nothing below imports it.
+
+Parameters and presets (:mod:`~granfem.generator.params`), the initial gas
+(:mod:`~granfem.generator.gas`), the DEM (:mod:`~granfem.generator.dem` with its force and
+threaded kernels and FIRE), the protocol's stages shared by the engines
+(:mod:`~granfem.generator.stages`) and its run (:mod:`~granfem.generator.protocol`), the
+pressure search (:mod:`~granfem.generator.search`), checkpoints, the LAMMPS engine, the
+cache, statistics and plots of packings; the entry points and the command line are
+:mod:`~granfem.generator.generate` (``python -m granfem.generator.generate --help``).
+"""
