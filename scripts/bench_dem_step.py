@@ -26,6 +26,7 @@ import argparse
 import importlib.util
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -43,11 +44,22 @@ from granfem.packing.io import read_packing  # noqa: E402
 from granfem.packing.tiling import tile  # noqa: E402
 from granfem.solvers.threads import threading_metadata  # noqa: E402
 
+# the DEM's module before the generator left granfem/packing/, and the modules it imported
+OLD_PATH = "granfem/packing/dem.py"
+OLD_IMPORT = re.compile(r"granfem\.packing\.(dem_forces|dem_parallel|equilibrium_kernels|fire)\b")
+
 
 def module_at(revision: str):
-    source = subprocess.run(["git", "-C", str(ROOT), "show",
-                             f"{revision}:granfem/generator/dem.py"],
-                            check=True, capture_output=True, text=True).stdout
+    """The DEM's module as of ``revision`` (importing today's versions of its siblings)."""
+    def show(path):
+        return subprocess.run(["git", "-C", str(ROOT), "show", f"{revision}:{path}"],
+                              capture_output=True, text=True)
+
+    shown = show(Path(dem_now.__file__).relative_to(ROOT).as_posix())
+    if shown.returncode != 0:  # older than the move: the file and its imports had old names
+        shown = show(OLD_PATH)
+        shown.check_returncode()
+    source = OLD_IMPORT.sub(r"granfem.generator.\1", shown.stdout)
     path = Path(tempfile.mkdtemp()) / f"dem_{revision}.py"
     path.write_text(source)
     spec = importlib.util.spec_from_file_location(path.stem, path)

@@ -1,7 +1,8 @@
 """The packing generator: makes periodic packings of disks as the paper's Section 4 describes,
 with granfem's own DEM (numba) or LAMMPS as the engine. It writes packings as data
-(:mod:`granfem.packing`) and measures them with the model's Section 4 residual
-(:mod:`granfem.model.equilibrium`): it sits above both, and nothing below imports it.
+(:mod:`granfem.packing`), measures them with the model's Section 4 residual
+(:mod:`granfem.model.equilibrium`) and takes numba's thread count from
+:mod:`granfem.solvers.threads`: it sits above those layers, and nothing below imports it.
 
 Parameters and presets (:mod:`~granfem.generator.params`), the initial gas
 (:mod:`~granfem.generator.gas`), the DEM (:mod:`~granfem.generator.dem` with its force and
