@@ -1,6 +1,6 @@
 """FIRE, the Fast Inertial Relaxation Engine (Bitzek et al., PRL 97, 170201, 2006): one
-controller for every caller (the DEM relaxation of :mod:`granfem.generator.dem` and the
-fixed-topology relaxation of :mod:`granfem.packing.relax`).
+controller for every caller (the DEM relaxation of :mod:`granfem.generator.dem`, serial
+and threaded, :mod:`granfem.generator.dem_parallel`).
 
 FIRE is damped dynamics whose velocities are mixed towards the force direction,
 ``v <- (1 - alpha) v + alpha |v| F / |F|``, while the power ``P = F . v`` stays positive; after
