@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Statistics of the shipped packings beside the paper's (Section 4), and their E(theta) plots.
 
-    .venv/bin/python scripts/packing_table.py [inputs/packing_*.h5 ...] [--plots DIR]
+    .venv/bin/python scripts/experiments/packing_table.py [inputs/packing_*.h5 ...] [--plots DIR]
 
 Prints a Markdown table; statistics are recomputed from each file (Gamma after rattler removal
 and filtering; eta of all disks and of the disks with contacts; rattlers with no contact, the
@@ -17,9 +17,9 @@ import glob
 import sys
 from pathlib import Path
 
+from granfem.generator.plotting import plot_contact_distribution
+from granfem.generator.statistics import packing_statistics
 from granfem.packing.io import read_packing
-from granfem.packing.plotting import plot_contact_distribution
-from granfem.packing.statistics import packing_statistics
 
 PAPER = {"G353": "Γ 3.53, η 0.756, rattlers 8 %, filtering removed 1.5 %",
          "G408": "Γ 4.08, η 0.829, rattlers 2 %, filtering removed 0.3 %",
@@ -32,7 +32,7 @@ def main(argv=None):
     ap.add_argument("files", nargs="*")
     ap.add_argument("--plots", help="write E(theta) polar plots (PNG) into this directory")
     a = ap.parse_args(argv)
-    here = Path(__file__).resolve().parents[1]
+    here = Path(__file__).resolve().parents[2]
     files = a.files or sorted(glob.glob(str(here / "inputs" / "packing_G*_N*.h5")))
     print("| file | N | Γ | η (all disks) | η (disks with contacts) | rattlers: no contact "
           "| rattlers: after filtering | removed by filtering | P/kn | fabric anisotropy "
