@@ -29,8 +29,9 @@ from granfem import scene as scenes
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy, computes_exact, registry
 from granfem.model.network import network_of
-from granfem.output import folder
-from granfem.output.results import atomic_write, record_key, write_csv, write_results
+from granfem.output import folder, manifest
+from granfem.output.manifest import atomic_write
+from granfem.output.results import record_key, write_csv, write_results
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
 from granfem.packing.readers import read_any
@@ -233,7 +234,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
     try:
         return _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases)
     finally:
-        folder.release(out_dir)
+        manifest.release(out_dir)
 
 
 def _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases):
@@ -266,7 +267,7 @@ def _run_ratios(scene, network, ratios, records, pinned, key, comm, log, phases)
             done |= {record_key(r, key_columns) for r in new}
             records.sort(key=lambda r: tuple(str(x) for x in record_key(r, key_columns)))
             meta = metadata(scene, network, comm, log, key, phases)
-            agreed(comm, folder.commit, out_dir, ratio, root=0)  # its fields, then its rows
+            agreed(comm, manifest.commit, out_dir, ratio, root=0)  # its fields, then its rows
             agreed(comm, write_results, out_dir, records, meta, columns, root=0)
     with phases("output"):  # a results.csv deleted by hand is made again from the records
         agreed(comm, _rebuild_csv, out_dir, records, columns, root=0)

@@ -42,7 +42,7 @@ def test_the_boundary_list_is_not_stale():
 # lower ones (every import, also inside functions and under TYPE_CHECKING), and no modules
 # import each other round a cycle. A module in no layer fails: a new package takes a place.
 LAYERS = (
-    ("foundation", ("granfem", "granfem.errors", "granfem.keys", "granfem.timing",
+    ("foundation", ("granfem", "granfem.errors", "granfem.keys", "granfem.memory", "granfem.timing",
                     "granfem.native")),
     ("packing", ("granfem.packing",)),      # packings as data
     ("model", ("granfem.model",)),
@@ -86,17 +86,9 @@ def module_imports(root: Path = PACKAGE) -> dict[str, dict[str, int]]:
     return graph
 
 
-# Known breaches, each to be removed when fixed (a listed one that is gone fails too), all
-# from the memory estimate (granfem.resources, a run-level module that reads the scene and
-# the model's neighbourhoods) and the output folder's temporaries:
-KNOWN_UPWARD = {
-    ("granfem.packing.io", "granfem.resources"),          # read_packing checks the memory
-    ("granfem.generator.generate", "granfem.resources"),  # the command line checks it too
-}
-KNOWN_CYCLES = [
-    ["granfem.packing.io", "granfem.resources"],            # read_header / check_packing_read
-    ["granfem.output.folder", "granfem.output.results"],    # check_records / temporaries
-]
+# Known breaches, each to be removed when fixed (a listed one that is gone fails too):
+KNOWN_UPWARD: set = set()
+KNOWN_CYCLES: list = []
 
 
 def layer_of(module: str) -> int | None:

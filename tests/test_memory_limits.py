@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from granfem import resources
+from granfem import memory, resources
 from granfem import scene as scenes
 from granfem.errors import InputError
 from granfem.model.neighbourhood import adjacency
@@ -29,7 +29,7 @@ SHIPPED = sorted((ROOT / "inputs" / "paper").glob("*_N50000.toml")) + sorted(
 
 @pytest.fixture
 def machine_24gb(monkeypatch):
-    monkeypatch.setattr(resources, "machine_memory", lambda: (float(GB24), "a 24 GB test"))
+    monkeypatch.setattr(memory, "machine_memory", lambda: (float(GB24), "a 24 GB test"))
 
 
 def quickly(action, *args, limit=2.0, **kwargs):
@@ -80,7 +80,8 @@ def test_the_estimate_matches_the_calibration_runs():
     assert len(rows) == 15
     for row in rows:
         methods, orders = cases[row["case"]]
-        need = resources.estimate(row["particles"], row["contacts"], methods, orders).total
+        need = memory.estimate(row["particles"], row["contacts"], methods, orders,
+                               dofs_per_node=resources.max_dofs_per_node(2)).total
         measured = row["max_rss_kb"] * 1024.0
         assert abs(need / measured - 1) < 0.15, (row, need / 1e6)
 
@@ -193,7 +194,7 @@ def test_the_hop_diameter_bounds_hold_on_a_path():
 
 def test_generating_a_billion_disks_is_refused():
     with pytest.raises(InputError) as info:
-        quickly(resources.check_generation, 10**9)
+        quickly(memory.check_generation, 10**9)
     assert info.value.field == "n" and "GB" in info.value.expected
 
 

@@ -14,7 +14,7 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
-from granfem.output import folder
+from granfem.output import folder, manifest
 from granfem.packing.io import write_packing
 from granfem.packing.lattice import perturbed_lattice
 from granfem.study import run
@@ -95,16 +95,16 @@ def test_an_interrupted_runs_temporaries_and_unfinished_fields_are_cleaned(share
     mine = user_files(out)
     unfinished = ["global_kt1_particles.xdmf", "global_kt1_particles.h5"]
     if MPI.COMM_WORLD.Get_rank() == 0:  # the state a run killed during ratio 1.0's fields left
-        folder.lock(out)  # as the run held it
-        folder.claim(out, unfinished)
+        manifest.lock(out)  # as the run held it
+        manifest.claim(out, unfinished)
         (out / unfinished[0]).write_text("written before the kill")
         (out / ".xdmf-k2j4h5g6").mkdir()
-        folder.temporary_made(out / ".xdmf-k2j4h5g6")
+        manifest.temporary_made(out / ".xdmf-k2j4h5g6")
         (out / ".xdmf-k2j4h5g6" / unfinished[1]).write_text("partial")
         (out / ".results.json.k2j4h5g6.tmp").write_text("partial")
-        folder.temporary_made(out / ".results.json.k2j4h5g6.tmp")
+        manifest.temporary_made(out / ".results.json.k2j4h5g6.tmp")
         (out / "..granfem-manifest.json.k2j4h5g6.tmp").write_text("partial")
-        folder.release(out)  # killed
+        manifest.release(out)  # killed
     MPI.COMM_WORLD.Barrier()
     run(scenes.load(path))
     names = {p.name for p in out.iterdir()}
@@ -112,9 +112,9 @@ def test_an_interrupted_runs_temporaries_and_unfinished_fields_are_cleaned(share
                         "..granfem-manifest.json.k2j4h5g6.tmp"}
     assert {"global_kt0.5_particles.xdmf", "global_kt0.5_particles.h5"} <= names
     assert_kept(out, mine)
-    manifest = json.loads((out / folder.MANIFEST_FILE).read_text())
-    assert manifest["pending"] == [] and manifest["temporaries"] == []
-    assert manifest["files"]["global_kt0.5_particles.h5"] == 0.5
+    listed = json.loads((out / manifest.MANIFEST_FILE).read_text())
+    assert listed["pending"] == [] and listed["temporaries"] == []
+    assert listed["files"]["global_kt0.5_particles.h5"] == 0.5
 
 
 def test_a_tampered_manifest_cannot_delete_outside_the_folder(shared_tmp):
@@ -124,12 +124,12 @@ def test_a_tampered_manifest_cannot_delete_outside_the_folder(shared_tmp):
     if MPI.COMM_WORLD.Get_rank() == 0:
         out.mkdir()
         victim.write_text("keep")
-        (out / folder.MANIFEST_FILE).write_text(json.dumps(
+        (out / manifest.MANIFEST_FILE).write_text(json.dumps(
             {"files": {"../victim.txt": 0.25}, "pending": ["../victim.txt"]}))
     MPI.COMM_WORLD.Barrier()
     with pytest.raises(InputError) as info:
         run(scenes.load(path))
-    assert folder.MANIFEST_FILE in info.value.source and victim.read_text() == "keep"
+    assert manifest.MANIFEST_FILE in info.value.source and victim.read_text() == "keep"
 
 
 # -- one run at a time -----------------------------------------------------------------------
@@ -148,13 +148,13 @@ def test_a_locked_folder_is_refused_before_anything_is_deleted(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     claimed = ["global_kt1_particles.h5"]
-    folder.lock(out)  # a pending file of a run and its listed temporary
-    folder.claim(out, claimed)
+    manifest.lock(out)  # a pending file of a run and its listed temporary
+    manifest.claim(out, claimed)
     (out / claimed[0]).write_text("being written")
     (out / ".results.json.a1b2c3d4.tmp").write_text("being written")
-    folder.temporary_made(out / ".results.json.a1b2c3d4.tmp")
-    folder.release(out)
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out / folder.LOCK_FILE)],
+    manifest.temporary_made(out / ".results.json.a1b2c3d4.tmp")
+    manifest.release(out)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out / manifest.LOCK_FILE)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline() == "held\n"
@@ -170,7 +170,7 @@ def test_a_locked_folder_is_refused_before_anything_is_deleted(tmp_path):
     assert folder.prepare(out, ["f"], lambda record: True, fresh=False) == []
     assert not (out / claimed[0]).exists()
     assert not (out / ".results.json.a1b2c3d4.tmp").exists()
-    folder.release(out)
+    manifest.release(out)
 
 
 def granfem(*args, cwd, ranks=1, **kwargs):
@@ -237,19 +237,19 @@ def test_a_run_refused_for_another_scenes_results_changes_nothing(tmp_path):
     out.mkdir()
     (out / "results.json").write_text(json.dumps(
         {"metadata": {"scene_fingerprint": "another"}, "records": []}))
-    folder.lock(out)  # an interrupted run of that scene left a pending field and a temporary
-    folder.claim(out, ["global_kt1_particles.h5"])
+    manifest.lock(out)  # an interrupted run of that scene left a pending field and a temporary
+    manifest.claim(out, ["global_kt1_particles.h5"])
     (out / "global_kt1_particles.h5").write_text("partial")
     (out / ".results.json.a1b2c3d4.tmp").write_text("partial")
-    folder.temporary_made(out / ".results.json.a1b2c3d4.tmp")
-    folder.release(out)
+    manifest.temporary_made(out / ".results.json.a1b2c3d4.tmp")
+    manifest.release(out)
     before = sorted(p.name for p in out.iterdir())
     with pytest.raises(InputError) as info:
         folder.prepare(out, ["this"], lambda record: True, fresh=False)
     assert "another scene's results" in info.value.expected
     assert sorted(p.name for p in out.iterdir()) == before
-    folder.lock(out)  # the lock was released with the refusal
-    folder.release(out)
+    manifest.lock(out)  # the lock was released with the refusal
+    manifest.release(out)
 
 
 def test_a_users_file_named_as_a_field_is_never_overwritten(shared_tmp):

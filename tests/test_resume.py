@@ -11,7 +11,7 @@ from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
-from granfem.output import folder
+from granfem.output import manifest
 from granfem.output.folder import field_file, field_stem, ratio_label
 from granfem.study import run
 
@@ -138,10 +138,10 @@ def test_fields_of_an_unfinished_row_are_removed_and_finished_ones_kept(shared_t
     # and written, and the run stopped before its rows
     stray = out / "subassembly_m2_local_kt0.5_particles.xdmf"
     if MPI.COMM_WORLD.Get_rank() == 0:
-        folder.lock(out)
-        folder.claim(out, [stray.name])
+        manifest.lock(out)
+        manifest.claim(out, [stray.name])
         stray.write_text("partial")
-        folder.release(out)
+        manifest.release(out)
     MPI.COMM_WORLD.Barrier()
     run(scenes.load(path))
     assert not stray.exists()

@@ -109,9 +109,9 @@ def main(argv=None):
         return 2
     ckpt = None
     try:  # everything that can be checked is checked before the work
-        from granfem import resources
+        from granfem import memory
 
-        resources.check_generation(params["n"], source="--n")
+        memory.check_generation(params["n"], source="--n")
         output = writable_file(a.output, "-o")
         if a.plot:
             writable_file(a.plot, "--plot")

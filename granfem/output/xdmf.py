@@ -116,7 +116,7 @@ def _write_atomic(path: Path, mesh) -> None:
     """meshio writes NAME.xdmf and NAME.h5 into a temporary folder; both are renamed in."""
     import meshio
 
-    from granfem.output.folder import claim, temporary_gone, temporary_made
+    from granfem.output.manifest import claim, temporary_gone, temporary_made
 
     path.parent.mkdir(parents=True, exist_ok=True)
     claim(path.parent, [path.name, path.with_suffix(".h5").name])  # the run's (manifest)

@@ -236,6 +236,12 @@ class Header:
         return int(self.arrays["x"][0][0])
 
     @property
+    def dim(self) -> int:
+        """The dimension d: the columns of x (as :attr:`Packing.dim`)."""
+        shape = self.arrays["x"][0]
+        return int(shape[1]) if len(shape) > 1 else 0
+
+    @property
     def n_contacts(self) -> int:
         return int(self.arrays["contacts"][0][0])
 
@@ -356,12 +362,12 @@ def _first_line(exc) -> str:
 
 def read_packing(path) -> Packing:
     """Read and validate a packing from ``.h5``/``.hdf5`` or ``.npz``: its header first
-    (shapes checked, the memory it needs against the machine's, granfem.resources), then
+    (shapes checked, the memory it needs against the machine's, granfem.memory), then
     the arrays the format names (:meth:`Header.to_read`)."""
-    from granfem import resources
+    from granfem import memory
 
     header = read_header(path)
-    resources.check_packing_read(header)
+    memory.check_packing_read(header)
     path = header.path
     arrays, attrs = _read_arrays(path, header.to_read())
     unread = header.unread()
