@@ -16,3 +16,22 @@ def write_scene(directory: Path, text: str, packing=None) -> Path:
         (directory / "scene.toml").write_text(text)
     MPI.COMM_WORLD.Barrier()
     return directory / "scene.toml"
+
+
+# A whole run in a second: the global solve and the mean field at kt/kn = 0.5, no XDMF.
+QUICK_SCENE = """
+[packing]
+file = "packing.h5"
+[contact]
+kt_over_kn = [0.5]
+[analysis]
+methods = ["global", "mean_field"]
+[output]
+dir = "out"
+xdmf = false
+"""
+
+
+def write_quick_scene(directory: Path, text: str = QUICK_SCENE, packing=None) -> Path:
+    """``write_scene`` with a 6 x 6 perturbed lattice unless ``packing`` is given."""
+    return write_scene(directory, text, packing or perturbed_lattice(6, 6, seed=2))

@@ -87,27 +87,3 @@ def test_unfiltered_chains_are_floppy_but_the_rest_is_rigid(shared_tmp):
     rec = unfiltered[(1e-4, "global", "stress")]
     assert rec["floppy_modes"] > 0 and rec["K"] > 0
     assert filtered[(1e-4, "global", "stress")]["floppy_modes"] == 0
-
-
-def test_maxwell_count_against_the_dense_null_space():
-    """On the shipped loose frictional packing at kt = 0 (Gamma = 3.53 < 4), the dense
-    eigenvalues of K show a clean gap; their null space, less the two translations, is the
-    Maxwell count exactly (no states of self-stress). MUMPS's null pivots fall short of it."""
-    import scipy.sparse as sp
-
-    from granfem.model.network import build_network
-    from granfem.packing.io import read_packing
-    from granfem.solvers.assembly import ContactLaw
-    from granfem.solvers.global_solve import solve_global
-    from granfem.solvers.petsc import GlobalSystem
-
-    network = build_network(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"))
-    system = GlobalSystem(network, ContactLaw(1.0, 0.0), MPI.COMM_SELF)
-    ai, aj, av = system.matrix.getValuesCSR()
-    eig = np.linalg.eigvalsh(sp.csr_matrix((av, aj, ai)).toarray())
-    null = int(np.sum(eig < 1e-10 * eig.max()))
-    assert np.sum(eig < 1e-6 * eig.max()) == null  # a clean gap: the count is not a guess
-    assert network.maxwell_floppy_modes(system.law.rotations) == null - 2
-    solution = solve_global(system, loadings=("K",))
-    assert 0 < solution.floppy_modes <= null - 2
-    system.destroy()

@@ -1,7 +1,9 @@
-"""No 2-rank job hangs (issue 25, kind 1): an error that PETSc meets on one rank only (a
-viewer's file, opened by rank 0 alone) ends every rank, and SIGINT to any rank, or to all,
-ends the whole job promptly with a message. Every case runs under mpiexec -n 2 with a
-timeout, so that a hang fails the test."""
+"""No 2-rank job hangs or ends silently: an error the ranks meet together ends the job with
+one message and a non-zero status; an error met by one rank alone (a PETSc viewer's file,
+opened by rank 0 alone; a peer stuck in a collective call) ends every rank; SIGINT to any
+rank, or to all, ends the whole job promptly with a message. Every job runs under
+mpiexec -n 2 with a timeout, so that a hang fails the test; the choice between a message
+and MPI_Abort (granfem.cli.fail) is checked with a stand-in communicator."""
 
 import os
 import signal
@@ -11,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import write_scene
+from helpers import QUICK_SCENE, write_quick_scene, write_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.serial
@@ -44,6 +46,64 @@ def mpiexec(*command, cwd, timeout=120):
 
 def errors(stderr: str) -> list[str]:
     return [line for line in stderr.splitlines() if "granfem: error" in line]
+
+
+# -- one message, non-zero status ---------------------------------------------------------
+@pytest.mark.parametrize("case, expected", [
+    ("output_through_a_file", "output.dir"),
+    ("bad_scene", "contact.kn"),
+    ("missing_packing", "absent.h5"),
+    ("unknown_pc_type", "Unable to find requested PC type nosuchpc"),
+    ("corrupt_results", "results.json"),
+])
+def test_two_ranks_end_with_one_message_and_non_zero_status(tmp_path, case, expected):
+    text = QUICK_SCENE
+    if case == "output_through_a_file":
+        (tmp_path / "afile").write_text("a file, not a folder")
+        text = QUICK_SCENE.replace('dir = "out"', 'dir = "afile/out"')
+    elif case == "bad_scene":
+        text = QUICK_SCENE.replace("[contact]", "[contact]\nkn = -1.0")
+    elif case == "missing_packing":
+        text = QUICK_SCENE.replace("packing.h5", "absent.h5")
+    elif case == "unknown_pc_type":
+        text = QUICK_SCENE + "[solver]\noptions = { pc_type = 'nosuchpc' }\n"
+    elif case == "corrupt_results":
+        (tmp_path / "out").mkdir()
+        (tmp_path / "out" / "results.json").write_text("{")
+    path = write_quick_scene(tmp_path, text)
+    out = mpiexec("-m", "granfem", str(path), cwd=tmp_path)  # a hang fails by the timeout
+    assert out.returncode != 0
+    mine = [line for line in out.stderr.splitlines() if line.startswith("granfem: error")]
+    assert len(mine) == 1 and expected in mine[0], out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_an_error_met_by_one_rank_aborts_the_whole_job(capsys):
+    """A non-collective error (met by one rank only) ends every rank through MPI_Abort after
+    its message; a collective one is printed once (rank 0) and returns status 1."""
+    from granfem.cli import fail
+
+    class FakeComm:
+        def __init__(self, rank, size):
+            self.rank, self.size, self.aborted = rank, size, None
+
+        def Get_rank(self):
+            return self.rank
+
+        def Get_size(self):
+            return self.size
+
+        def Abort(self, code):
+            self.aborted = code
+
+    comm = FakeComm(1, 2)
+    assert fail(comm, "granfem: error: x", collective=False) == 1
+    assert comm.aborted == 1 and "[rank 1] granfem: error: x" in capsys.readouterr().err
+    comm = FakeComm(1, 2)
+    assert fail(comm, "granfem: error: y", collective=True) == 1
+    assert comm.aborted is None and capsys.readouterr().err == ""  # rank 0 prints it
+    comm = FakeComm(0, 1)
+    assert fail(comm, "granfem: error: z", collective=False) == 1 and comm.aborted is None
 
 
 # -- viewer files ----------------------------------------------------------------------------

@@ -1,18 +1,21 @@
 """Resume: a finished row (ratio, method, order, predictor, stiffness) is reused, only the
 rows a scene adds are computed, and they equal a clean run's; settings that change the
-finished numbers make another scene. Ratios are keyed and named by their exact value."""
+finished numbers make another scene, and so does a regenerated packing (same path, new
+content). A ratio dropped from the scene is moved aside, not lost; a corrupt results file is
+refused, not overwritten. Ratios are keyed and named by their exact value."""
 
 import json
 
 import numpy as np
 import pytest
-from helpers import write_scene
+from helpers import QUICK_SCENE, write_quick_scene, write_scene
 from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
 from granfem.output import folder
 from granfem.output.folder import field_file, field_stem, ratio_label
+from granfem.packing.lattice import perturbed_lattice
 from granfem.study import run
 
 SCENE = """
@@ -195,3 +198,41 @@ def test_the_paper_command_sees_a_scene_with_a_new_order_as_unfinished(shared_tm
                         scenes.load(write_scene(shared_tmp, scene_text(orders="[1, 2]"))))
     assert not finished(shared_tmp / "out",
                         scenes.load(write_scene(shared_tmp, scene_text(ratios="[0.5, 0.50001]"))))
+
+
+# -- resume keyed on content; nothing lost -----------------------------------------------------
+def test_a_regenerated_packing_does_not_resume_old_records(shared_tmp):
+    path = write_quick_scene(shared_tmp)
+    first = run(scenes.load(path), fresh=True)
+    new = perturbed_lattice(6, 6, seed=7)
+    write_quick_scene(shared_tmp, packing=new)  # same path, new content
+    with pytest.raises(InputError) as info:
+        run(scenes.load(path))
+    assert info.value.field == "output.dir" and "another scene" in info.value.expected
+    again = run(scenes.load(path), fresh=True)  # --fresh: the old results are moved aside
+    assert again[0]["K"] != first[0]["K"]
+    aside = list(shared_tmp.joinpath("out").glob("previous-*/results.json"))
+    assert len(aside) == 1
+    assert json.loads(aside[0].read_text())["records"][0]["K"] == first[0]["K"]
+
+
+def test_resume_reuses_finished_ratios_and_keeps_dropped_ones(shared_tmp):
+    path = write_quick_scene(shared_tmp, QUICK_SCENE.replace("[0.5]", "[0.5, 1.0]"))
+    both = run(scenes.load(path), fresh=True)
+    write_quick_scene(shared_tmp)  # the list shrinks to [0.5]: reused, 1.0 copied aside
+    one = run(scenes.load(path))
+    assert [r["wall_s"] for r in one] == [r["wall_s"] for r in both if r["kt_over_kn"] == 0.5]
+    assert list(shared_tmp.joinpath("out").glob("previous-*/results.json"))
+
+
+def test_a_corrupt_results_file_is_not_overwritten(shared_tmp):
+    path = write_quick_scene(shared_tmp)
+    out = shared_tmp / "out"
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        out.mkdir(exist_ok=True)
+        (out / "results.json").write_text('{"records": [')
+    MPI.COMM_WORLD.Barrier()
+    with pytest.raises(InputError) as info:
+        run(scenes.load(path))
+    assert info.value.field == "file" and "JSON" in info.value.expected
+    assert (out / "results.json").read_text() == '{"records": ['

@@ -1,7 +1,8 @@
 """The exact floppy-mode count (granfem.model.rigidity) against hand counts and against the
 dense null space of the global matrix (eigenvalues below 1e-10 of the largest, with a gap to
 the next checked), for bars (k_t = 0) and for pinned bodies (k_t > 0, contact-point lever
-arms; the paper's radius arms stiffen some pin modes by the overlap and are bounded)."""
+arms; the paper's radius arms stiffen some pin modes by the overlap and are bounded).
+MUMPS's null pivots on the shipped loose packing are bounded by the same count."""
 
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from granfem.model.network import build_network
 from granfem.packing.io import Packing, read_packing
 from granfem.packing.lattice import perturbed_lattice
 from granfem.solvers.assembly import ContactLaw
+from granfem.solvers.global_solve import solve_global
 from granfem.solvers.petsc import GlobalSystem
 
 pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
@@ -24,20 +26,31 @@ NULL = 1e-12  # eigenvalue / largest row sum counted as zero (the zeros here are
 GAP = 1e-9    # ... and nothing between NULL and GAP (the count is not a threshold's guess)
 
 
-def dense_floppy_modes(network, kt, lever_arm="contact_point") -> int:
-    """dim ker K - 2 of the global matrix (rotations scaled by the radius: same units)."""
-    system = GlobalSystem(network, ContactLaw(1.0, kt, lever_arm), MPI.COMM_SELF)
+def dense_spectrum(system, network, kt) -> np.ndarray:
+    """Eigenvalues of the global matrix over its largest row sum (rotations scaled by the
+    radius: same units)."""
     ai, aj, av = system.matrix.getValuesCSR()
     a = sp.csr_matrix((av, aj, ai)).toarray()
-    system.destroy()
     if kt > 0:
         scale = np.ones(len(a))
         scale[2::3] = network.radius
         a = a * scale[:, None] * scale[None, :]
-    eig = np.linalg.eigvalsh(a) / np.abs(a).sum(axis=1).max()
+    return np.linalg.eigvalsh(a) / np.abs(a).sum(axis=1).max()
+
+
+def null_modes(eig) -> int:
+    """dim ker K - 2 of a spectrum from ``dense_spectrum``, with the gap checked."""
     null = int(np.sum(eig < NULL))
     assert np.sum(eig < GAP) == null, "no clean gap in the spectrum"
     return null - 2
+
+
+def dense_floppy_modes(network, kt, lever_arm="contact_point") -> int:
+    """dim ker K - 2 of the global matrix."""
+    system = GlobalSystem(network, ContactLaw(1.0, kt, lever_arm), MPI.COMM_SELF)
+    eig = dense_spectrum(system, network, kt)
+    system.destroy()
+    return null_modes(eig)
 
 
 def chain_packing(n: int) -> Packing:
@@ -102,13 +115,22 @@ def test_diluted_lattices_against_the_dense_null_space(seed, keep):
 
 
 def test_shipped_loose_packing_at_kt_zero():
-    """G353 (2,000 disks, Gamma 3.53 < 4) at k_t = 0: the count is the dense null space's
-    and Maxwell's (no self-stress; 418 floppy modes on the file of issue 11, 423 on the
-    regenerated one); rigid with rotations."""
+    """G353 (2,000 disks, Gamma 3.53 < 4) at k_t = 0, from one dense spectrum of K: a clean
+    gap; its null space, less the two translations, is the exact count and Maxwell's (no
+    states of self-stress; 418 floppy modes on the first shipped file, 423 on the
+    regenerated one); MUMPS's null pivots fall short of it. Rigid with rotations."""
     network = build_network(read_packing(ROOT / "inputs" / "packing_G353_N2000.h5"))
+    system = GlobalSystem(network, ContactLaw(1.0, 0.0), MPI.COMM_SELF)
+    eig = dense_spectrum(system, network, 0.0)
+    null = int(np.sum(eig < 1e-10 * eig.max()))
+    assert np.sum(eig < 1e-6 * eig.max()) == null  # a clean gap: the count is not a guess
+    assert network.maxwell_floppy_modes(system.law.rotations) == null - 2
     bars = rigidity.count(network, rotations=False)
-    assert bars.floppy_modes == dense_floppy_modes(network, 0.0)
+    assert bars.floppy_modes == null_modes(eig)
     assert bars.floppy_modes == bars.maxwell_floppy_modes > 400 and bars.self_stresses == 0
+    solution = solve_global(system, loadings=("K",))
+    assert 0 < solution.floppy_modes <= null - 2
+    system.destroy()
     pins = rigidity.count(network, rotations=True)
     assert pins.floppy_modes == 0
     assert pins.self_stresses == 2 * network.n_contacts - (3 * network.n_nodes - 2)

@@ -1,13 +1,17 @@
-"""The sub-assembly method (Section 3): exact answers, a bound, hand-made cases, MPI.
+"""The sub-assembly method (Section 3): exact answers, a bound, hand-made cases,
+suspicious predictions flagged, MPI.
 
 Runs under plain pytest and under ``mpiexec -n 2 python -m pytest``."""
 
+import json
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
 from mpi4py import MPI
 
+from granfem import scene as scenes
 from granfem.model.dimension import dimension
 from granfem.model.neighbourhood import adjacency, hop_sets
 from granfem.model.network import Network, build_network
@@ -17,7 +21,9 @@ from granfem.solvers.assembly import ContactLaw
 from granfem.solvers.global_solve import solve_global
 from granfem.solvers.petsc import GlobalSystem
 from granfem.solvers.subassembly import predict
+from granfem.study import run
 
+ROOT = Path(__file__).resolve().parents[1]
 EPS = 100 * np.finfo(float).eps
 
 LOADINGS = dimension(2).loadings  # the paper's (Eq. 18)
@@ -188,6 +194,37 @@ def test_unfiltered_pinv_close_to_filtered():
         assert abs(b.K / a.K - 1) < 0.01 and abs(b.G / a.G - 1) < 0.02
     filtered.destroy()
     unfiltered.destroy()
+
+
+# -- no silent wrong answers ------------------------------------------------------------
+def test_suspicious_subassembly_predictions_are_flagged(shared_tmp):
+    """The shipped perturbed lattice at kt/kn = 1e8, m = 4: the stress-based G is huge and
+    negative (the method's own failure at large kt/kn); it must be flagged and warned of."""
+    text = f"""
+[packing]
+file = "{ROOT / 'inputs' / 'perturbed_lattice_N400.h5'}"
+[contact]
+kt_over_kn = [1e8]
+[analysis]
+methods = ["subassembly"]
+orders = [4]
+predictors = ["stress"]
+[output]
+dir = "out"
+xdmf = false
+"""
+    path = shared_tmp / "scene.toml"
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        path.write_text(text)
+    MPI.COMM_WORLD.Barrier()
+    records = run(scenes.load(path), fresh=True)
+    sub = [r for r in records if r["method"] == "subassembly"][0]
+    assert sub["G"] < 0 and "negative G" in sub["flags"]
+    assert any("outside [-1, 1]" in f for f in sub["flags"])
+    meta = json.loads((shared_tmp / "out" / "results.json").read_text())["metadata"]
+    assert any("negative G" in w for w in meta["warnings"])
+    glob = [r for r in records if r["method"] == "global"]
+    assert all(r["G"] > 0 for r in glob)
 
 
 # -- MPI ---------------------------------------------------------------------------------

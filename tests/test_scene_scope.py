@@ -1,4 +1,4 @@
-"""A run models only what its scene asks (issue 10): only the requested methods and their
+"""A run models only what its scene asks: only the requested methods and their
 rows, the global solve only when asked (or for compare_exact), diagnostics only when asked,
 only the loadings the quantities need, and the same moduli whatever is switched off."""
 
