@@ -28,7 +28,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                     "a LAMMPS dump (.dump, .lammpstrj) or an 'x y r' text file (.txt, .csv, "
                     ".dat, .xyr); give either file or [packing.generate]"),
         "generate": Key("table", None, "[packing.generate] table: make the packing with "
-                        "granfem's DEM (keys of granfem.packing.generate, e.g. preset = "
+                        "granfem's DEM (keys of granfem.generator.generate, e.g. preset = "
                         "'G353', n = 2000, seed = 1); cached in cache_dir by its parameters"),
         "cache_dir": Key("path", "packings", "where generated packings are cached (relative "
                          "to the scene; outside the output folder, so that scenes share them; "
@@ -167,7 +167,7 @@ def _check_values(src, scene):
         raise InputError(src, "packing.file", "either a packing file or a [packing.generate] "
                          "table, not both or neither")
     if pk["generate"] is not None:
-        from granfem.packing.params import resolve_params  # no numba
+        from granfem.generator.params import resolve_params  # no numba
         try:
             pk["generate"] = resolve_params(pk["generate"])
         except ValueError as exc:
@@ -428,6 +428,11 @@ def petsc_options(scene: dict) -> dict:
 def load(path) -> dict:
     """Read, validate and resolve a scene file (UTF-8, a byte-order mark allowed)."""
     path = Path(path)
+    return resolve(with_base(path, _read_scene(path)), source=path, base_dir=path.parent)
+
+
+def _read_scene(path: Path) -> dict:
+    """The parsed TOML of a scene (or base) file; an InputError naming it otherwise."""
     try:
         if not path.is_file():  # a device (/dev/zero) or a pipe would be read forever
             what = ("an existing scene file (TOML)" if not path.exists() else
@@ -448,7 +453,59 @@ def load(path) -> dict:
     except RecursionError:
         raise InputError(path, "file", "valid TOML nested to a sane depth (tables or arrays "
                          "nested too deeply to parse)") from None
-    return resolve(raw, source=path, base_dir=path.parent)
+    return raw
+
+
+# -- base scenes ---------------------------------------------------------------------------
+# A scene may start from another: ``base = "other.toml"`` (a top-level key, relative to the
+# scene). The base's tables are merged under the scene's: the scene wins key by key, tables
+# (also [packing.generate] and [solver] options) merge recursively, any other value (a list
+# included) is replaced whole. A base may have its own base; its relative paths are relative
+# to the base file. The merged scene has no base key: scene.resolved.toml runs again as is.
+
+def with_base(path, raw: dict, _chain: tuple = ()) -> dict:
+    """The parsed scene ``raw`` of the file ``path`` merged over its chain of bases.
+
+    A base that is missing, unreadable, not TOML or leads back to a scene of the chain is an
+    InputError naming the file; a base's relative paths become absolute (relative to it)."""
+    path = Path(os.path.abspath(path))
+    if "base" not in raw:
+        return raw
+    name = raw["base"]
+    if not isinstance(name, str) or not name:
+        raise InputError(path, "base", f"the file name of a base scene (a string), got "
+                         f"{name!r}")
+    base_path = Path(os.path.abspath(path.parent / name))
+    chain = (*_chain, path)
+    if base_path in chain:
+        cycle = " -> ".join(str(p) for p in (*chain[chain.index(base_path):], base_path))
+        raise InputError(path, "base", f"a chain of base scenes without a cycle, got {cycle}")
+    base = with_base(base_path, _read_base(path, base_path), chain)
+    for section, keys in SCHEMA.items():  # the base's relative paths are relative to it
+        table = base.get(section)
+        for key_name, key in keys.items():
+            if key.kind == "path" and isinstance(table, dict) \
+                    and isinstance(table.get(key_name), str):
+                table[key_name] = os.path.abspath(base_path.parent / table[key_name])
+    return _merged(base, {k: v for k, v in raw.items() if k != "base"})
+
+
+def _read_base(path: Path, base_path: Path) -> dict:
+    """The parsed base scene ``base_path`` named by the scene ``path``."""
+    if not base_path.exists():
+        raise InputError(path, "base", f"an existing scene file, {base_path} does not exist")
+    return _read_scene(base_path)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """``over`` merged over ``base``: tables recursively, ``over`` winning key by key."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def fingerprint(scene: dict, content: str = "") -> str:

@@ -3,7 +3,7 @@
 network forms under the DEM dynamics at the target pressure, instead of in the pressure
 search's FIRE relaxations? docs/packings.md reports the result.
 
-    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/servo_route.py --n 8000 --seeds 1 2 3 \
+    NUMBA_NUM_THREADS=1 .venv/bin/python scripts/experiments/servo_route.py --n 8000 --seeds 1 2 3 \
         --out scripts/results/servo_route_N8000.jsonl
 
 Each run: the G353 preset's gas and rate compression (friction ``mu``) until the dynamic
@@ -24,10 +24,11 @@ import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from granfem.packing.gas import initial_gas  # noqa: E402
-from granfem.packing.params import resolve_params  # noqa: E402
-from granfem.packing.protocol import _compress_stage, make_dem, set_friction, to_packing  # noqa: E402
-from granfem.packing.search import PressureSearch  # noqa: E402
+from granfem.generator.gas import initial_gas  # noqa: E402
+from granfem.generator.params import resolve_params  # noqa: E402
+from granfem.generator.protocol import make_dem  # noqa: E402
+from granfem.generator.search import PressureSearch  # noqa: E402
+from granfem.generator.stages import _compress_stage, set_friction, to_packing  # noqa: E402
 
 ROUTES = [  # (label, mu, pressure, frozen, relax_mu)
     ("servo mu 0.5", 0.5, 5e-3, False, None),
