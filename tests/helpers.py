@@ -1,5 +1,6 @@
 """Helpers shared by the tests (importable: pytest puts tests/ on the path)."""
 
+import os
 from pathlib import Path
 
 from mpi4py import MPI
@@ -35,3 +36,19 @@ xdmf = false
 def write_quick_scene(directory: Path, text: str = QUICK_SCENE, packing=None) -> Path:
     """``write_scene`` with a 6 x 6 perturbed lattice unless ``packing`` is given."""
     return write_scene(directory, text, packing or perturbed_lattice(6, 6, seed=2))
+
+
+# what mpiexec needs here (root, more ranks than cores, no CMA in containers)
+MPI_LAUNCH = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+              "OMPI_MCA_rmaps_base_oversubscribe": "1",
+              "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
+
+
+def child_environment(**extra) -> dict:
+    """The environment of a process a test starts: without this process's MPI variables (a
+    launcher's, or those MPI's singleton start sets, such as OMPI_MCA_ess=singleton, which
+    make a child's mpiexec fail without a word), with what mpiexec needs here, and
+    ``extra``."""
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("OMPI_", "PMIX_", "ORTE_", "OPAL_"))}
+    return {**env, **MPI_LAUNCH, **extra}

@@ -16,6 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers import child_environment
 from mpi4py import MPI
 
 from granfem import scene as scenes
@@ -25,9 +26,6 @@ from granfem.packing.lattice import perturbed_lattice
 from granfem.packing.readers import read_lammps_dump
 
 ROOT = Path(__file__).resolve().parents[1]
-MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
-           "OMPI_MCA_rmaps_base_oversubscribe": "1",
-           "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
 
 MEAN_FIELD = """
 [packing]
@@ -287,10 +285,8 @@ def test_generate_checks_its_output_before_the_work(tmp_path):
 
 def two_ranks(directory, text):
     (directory / "s.toml").write_text(text)
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("OMPI_", "PMIX_", "ORTE_", "OPAL_"))}
     return subprocess.run(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", "s.toml"],
-                          cwd=directory, env={**env, **MPI_ENV}, capture_output=True,
+                          cwd=directory, env=child_environment(), capture_output=True,
                           text=True, timeout=300)
 
 

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import QUICK_SCENE, write_quick_scene, write_scene
+from helpers import QUICK_SCENE, child_environment, write_quick_scene, write_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.serial
@@ -31,12 +31,7 @@ dir = "out"
 
 
 def environment() -> dict:
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("OMPI_", "PMIX_", "ORTE_", "OPAL_"))}
-    env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1",
-               OMPI_MCA_btl_vader_single_copy_mechanism="none", PYTHONUNBUFFERED="1")
-    return env
+    return child_environment(PYTHONUNBUFFERED="1")
 
 
 def mpiexec(*command, cwd, timeout=120):

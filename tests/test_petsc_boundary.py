@@ -4,12 +4,11 @@ mpi4py: granfem.solvers.assembly); a run with the global solve starts PETSc on f
 with the command line's PETSc options (granfem.solvers.petsc)."""
 
 import json
-import os
 import subprocess
 import sys
 
 import pytest
-from helpers import write_scene
+from helpers import child_environment, write_scene
 
 # runs granfem's command line (python -m granfem) in a fresh interpreter, then says which
 # PETSc modules it loaded
@@ -31,20 +30,10 @@ dir = "out"
 """
 
 
-def serial_env() -> dict:
-    """The environment without the MPI launcher's variables (a singleton MPI process)."""
-    return {k: v for k, v in os.environ.items()
-            if not k.startswith(("OMPI_", "PMIX_", "ORTE_", "OPAL_"))}
-
-
 def probe(tmp_path, methods, compare=False, *petsc_args, launcher=()):
     scene = write_scene(tmp_path, SCENE.format(methods=json.dumps(methods),
                                                compare=str(compare).lower()))
-    env = serial_env()
-    if launcher:
-        env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-                   OMPI_MCA_rmaps_base_oversubscribe="1",
-                   OMPI_MCA_btl_vader_single_copy_mechanism="none")
+    env = child_environment()
     out = subprocess.run([*launcher, sys.executable, "-c", PROBE, str(scene), *petsc_args],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
     assert out.returncode == 0, out.stderr

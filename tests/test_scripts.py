@@ -31,6 +31,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from helpers import child_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ROOT / "scripts"
@@ -87,12 +88,7 @@ def scripts() -> list[str]:
 
 def environment() -> dict:
     """The child's environment: no MPI job of the parent leaks into it."""
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("OMPI_COMM_WORLD", "OMPI_MCA_orte", "PMIX_", "OMPI_FILE"))}
-    env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1", NUMBA_NUM_THREADS="1",
-               OMPI_MCA_btl_vader_single_copy_mechanism="none", MPLBACKEND="Agg")
-    return env
+    return child_environment(NUMBA_NUM_THREADS="1", MPLBACKEND="Agg")
 
 
 def command(name: str, args: list[str] | None = None) -> list[str] | None:
