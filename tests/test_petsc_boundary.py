@@ -15,7 +15,10 @@ from helpers import child_environment, write_scene
 PROBE = ("import sys, runpy; sys.argv = ['granfem'] + sys.argv[1:]\n"
          "try:\n    runpy.run_module('granfem', run_name='__main__')\n"
          "except SystemExit as exc:\n    assert not exc.code, exc.code\n"
-         "print('loaded:', sorted(m for m in sys.modules if m.split('.')[0] == 'petsc4py'))")
+         "import json, os\n"
+         "rank = os.environ.get('OMPI_COMM_WORLD_RANK', '0')  # a file per rank: no interleaving\n"
+         "with open(f'loaded.{rank}.json', 'w') as f:\n"
+         "    json.dump(sorted(m for m in sys.modules if m.split('.')[0] == 'petsc4py'), f)\n")
 
 SCENE = """[packing]
 file = "packing.h5"
@@ -37,7 +40,7 @@ def probe(tmp_path, methods, compare=False, *petsc_args, launcher=()):
     out = subprocess.run([*launcher, sys.executable, "-c", PROBE, str(scene), *petsc_args],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
     assert out.returncode == 0, out.stderr
-    loaded = [line for line in out.stdout.splitlines() if line.startswith("loaded:")]
+    loaded = [json.loads(path.read_text()) for path in sorted(tmp_path.glob("loaded.*.json"))]
     meta = json.loads((tmp_path / "out" / "results.json").read_text())
     return loaded, meta
 
@@ -47,7 +50,7 @@ def probe(tmp_path, methods, compare=False, *petsc_args, launcher=()):
                                      ["subassembly"]], ids=lambda m: "+".join(m))
 def test_run_without_global_solve_never_imports_petsc4py(tmp_path, methods):
     loaded, meta = probe(tmp_path, methods)
-    assert loaded == ["loaded: []"]
+    assert loaded == [[]]
     assert meta["metadata"]["petsc"] == "not loaded"
     assert {r["method"] for r in meta["records"]} == set(methods)
 
@@ -57,7 +60,7 @@ def test_subassembly_run_on_two_ranks_never_imports_petsc4py(tmp_path):
     """Under MPI the other ranks' DOFs come through mpi4py (GhostExchange), not PETSc."""
     loaded, meta = probe(tmp_path, ["subassembly"], False,
                          launcher=("mpiexec", "-n", "2"))
-    assert loaded == ["loaded: []", "loaded: []"]
+    assert loaded == [[], []]
     assert meta["metadata"]["ranks"] == 2
 
 
