@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The lint (ruff) and the whole test suite, on one rank and then on two (mpiexec -n 2).
 # Installs what is missing first (scripts/install.sh). Extra arguments go to pytest
-# (e.g. -m paper). The one-rank pass spreads the test files over one process per core
-# (pytest-xdist); the two-rank pass skips the tests marked serial (tests/conftest.py).
+# (e.g. -m paper). The one-rank pass spreads the test files over two processes per core
+# (pytest-xdist; many tests wait on processes of their own: 142 s against 156 s with one
+# per core, quiet 2-core machine); the two-rank pass skips the tests marked serial
+# (tests/conftest.py).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/install.sh"
@@ -14,8 +16,8 @@ py="$here/.venv/bin/python"
 echo "== ruff check ."
 "$here/.venv/bin/ruff" check .
 
-echo "== pytest, 1 rank ($(nproc) processes, one test file each at a time)"
-"$py" -m pytest -q -p no:cacheprovider -n "$(nproc)" --dist loadfile \
+echo "== pytest, 1 rank ($((2 * $(nproc))) processes, one test file each at a time)"
+"$py" -m pytest -q -p no:cacheprovider -n "$((2 * $(nproc)))" --dist loadfile \
     --basetemp=/tmp/granfem-pytest-serial "$@"
 
 echo "== pytest, 2 ranks (mpiexec -n 2; rank 1's output shown only if it fails)"

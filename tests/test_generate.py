@@ -19,6 +19,8 @@ from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 INPUTS = Path(__file__).resolve().parents[1] / "inputs"
 PAPER = {"G353": 3.53, "G408": 4.08, "G408f": 4.08, "G429": 4.29}
 
@@ -110,14 +112,12 @@ def same_compiler(packing) -> bool:
 
 
 @pytest.mark.parametrize("name", sorted(PAPER))
-def test_shipped_small_packing_is_what_the_generator_makes(name, comm):
+def test_shipped_small_packing_is_what_the_generator_makes(name):
     """Regenerating a shipped 2,000-disk packing from its stored parameters gives it again:
     bit for bit with the numba/LLVM that made it (a change to the DEM or the protocols that
     alters what a preset makes cannot pass unnoticed), otherwise the same statistics within
     the seed scatter (another compiler may round the force sums differently, and the
     trajectories are chaotic)."""
-    if comm.size > 1:
-        pytest.skip("the DEM is serial: one rank's run covers it")
     shipped = read_packing(INPUTS / f"packing_{name}_N2000.h5")
     again = generate(shipped.attrs["params"], progress=False)
     if same_compiler(shipped):

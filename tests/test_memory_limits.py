@@ -21,6 +21,8 @@ from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_header, read_packing, write_packing
 from granfem.packing.lattice import perturbed_lattice
 
+pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
+
 ROOT = Path(__file__).resolve().parents[1]
 GB24 = 24 * 2**30  # a 24 GB machine (what the paper-scale runs are documented on)
 SHIPPED = sorted((ROOT / "inputs" / "paper").glob("*_N50000.toml")) + sorted(
