@@ -19,6 +19,18 @@ def write_scene(directory: Path, text: str, packing=None) -> Path:
     return directory / "scene.toml"
 
 
+# The global solve alone at kt/kn = 0.5.
+GLOBAL_SCENE = """
+[packing]
+file = "packing.h5"
+[contact]
+kt_over_kn = [0.5]
+[analysis]
+methods = ["global"]
+[output]
+dir = "out"
+"""
+
 # A whole run in a second: the global solve and the mean field at kt/kn = 0.5, no XDMF.
 QUICK_SCENE = """
 [packing]

@@ -13,21 +13,12 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import QUICK_SCENE, child_environment, write_quick_scene, write_scene
+from helpers import GLOBAL_SCENE, QUICK_SCENE, child_environment, write_quick_scene, write_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.serial
 
-SCENE = """
-[packing]
-file = "packing.h5"
-[contact]
-kt_over_kn = [0.5]
-[analysis]
-methods = ["global"]
-[output]
-dir = "out"
-"""
+SCENE = GLOBAL_SCENE
 
 
 def environment() -> dict:

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import write_scene
+from helpers import QUICK_SCENE, write_scene
 from mpi4py import MPI
 
 from granfem import scene as scenes
@@ -21,17 +21,7 @@ from granfem.study import run
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SCENE = """
-[packing]
-file = "packing.h5"
-[contact]
-kt_over_kn = [0.5]
-[analysis]
-methods = ["global", "mean_field"]
-[output]
-dir = "out"
-xdmf = false
-"""
+SCENE = QUICK_SCENE
 
 
 def user_files(out: Path) -> dict:

@@ -6,23 +6,14 @@ own, MUMPS's Fortran output units and out-of-core factors. A resolved scene runs
 import os
 
 import pytest
-from helpers import write_scene
+from helpers import GLOBAL_SCENE, write_scene
 from mpi4py import MPI
 
 from granfem import scene as scenes
 from granfem.errors import InputError
 from granfem.study import run
 
-SCENE = """
-[packing]
-file = "packing.h5"
-[contact]
-kt_over_kn = [0.5]
-[analysis]
-methods = ["global"]
-[output]
-dir = "out"
-"""
+SCENE = GLOBAL_SCENE
 
 
 def error_of(tmp_path, options: str) -> InputError:
