@@ -66,9 +66,19 @@ def main(argv: list[str] | None = None) -> int:
     phases = Phases()
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["paper"]:  # the paper's figures and tables (granfem.paper.command)
-        from granfem.paper.command import main as paper
+        from mpi4py import MPI
 
-        return paper(argv[1:])
+        from granfem.paper.command import main as paper
+        from granfem.solvers.threads import limit_threads
+
+        limit_threads()
+        interrupts = Interrupts(MPI.COMM_WORLD)  # a Ctrl-C ends every scene's ranks too
+        try:
+            return paper(argv[1:])
+        except KeyboardInterrupt:
+            return interrupts.end()
+        finally:
+            interrupts.close()
     args, petsc_args = parser().parse_known_args(argv)
     unknown = [a for a in petsc_args if a.startswith("--")]
     if unknown:

@@ -249,6 +249,39 @@ def test_sigint_to_any_rank_ends_the_job_promptly(tmp_path, targets):
     assert "granfem: interrupted; finished kt_over_kn values are saved" in err, err
 
 
+@pytest.mark.parametrize("targets", [(1,), (0, 1)])
+def test_sigint_ends_a_two_rank_paper_run_promptly(tmp_path, targets):
+    """The paper command (python -m granfem paper) under the same interrupt handling."""
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    (scenes / "moduli_G408_N2000.toml").write_text(
+        (ROOT / "inputs" / "paper" / "moduli_G408_N2000.toml").read_text()
+        .replace('base = "base/', f'base = "{ROOT}/inputs/paper/base/')
+        .replace('file = "../', f'file = "{ROOT}/inputs/'))
+    job = subprocess.Popen(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", "paper",
+                            "--quick", "--scenes", str(scenes), "--out", str(tmp_path / "out")],
+                           cwd=tmp_path, env=environment(), text=True,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    try:
+        for line in job.stdout:
+            if line.startswith("kt/kn"):
+                break
+        time.sleep(1.0)  # inside the scene's work
+        pids = ranks_of(job.pid)
+        sent = time.monotonic()
+        for rank in targets:
+            os.kill(pids[rank], signal.SIGINT)
+        _, err = job.communicate(timeout=60)  # a hang fails the test
+        assert time.monotonic() - sent < 30
+    finally:
+        if job.poll() is None:
+            os.killpg(job.pid, signal.SIGKILL)
+            job.wait()
+    assert job.returncode != 0
+    assert "granfem: interrupted" in err, err
+
+
 STUCK_IN_NATIVE_CODE = """
 import os, sys, time
 from mpi4py import MPI
