@@ -222,12 +222,12 @@ def ranks_of(launcher: int, timeout=30) -> dict:
     raise AssertionError("the two ranks were not found")
 
 
-@pytest.mark.parametrize("targets", [(0,), (1,), (0, 1)])
-def test_sigint_to_any_rank_ends_the_job_promptly(tmp_path, targets):
-    os.symlink(ROOT / "inputs" / "packing_G408_N2000.h5", tmp_path / "P.h5")
-    (tmp_path / "long.toml").write_text(LONG)
-    job = subprocess.Popen(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", "long.toml"],
-                           cwd=tmp_path, env=environment(), text=True,
+def interrupt_two_rank_job(args, cwd, targets) -> str:
+    """Start ``mpiexec -n 2 python -m granfem ARGS``, send SIGINT to the ranks ``targets``
+    once the first ratio's work is under way, require the job to end within 30 s with a
+    non-zero status (a hang fails), and return its standard error."""
+    job = subprocess.Popen(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", *args],
+                           cwd=cwd, env=environment(), text=True,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            start_new_session=True)
     try:
@@ -246,6 +246,14 @@ def test_sigint_to_any_rank_ends_the_job_promptly(tmp_path, targets):
             os.killpg(job.pid, signal.SIGKILL)
             job.wait()
     assert job.returncode != 0
+    return err
+
+
+@pytest.mark.parametrize("targets", [(0,), (1,), (0, 1)])
+def test_sigint_to_any_rank_ends_the_job_promptly(tmp_path, targets):
+    os.symlink(ROOT / "inputs" / "packing_G408_N2000.h5", tmp_path / "P.h5")
+    (tmp_path / "long.toml").write_text(LONG)
+    err = interrupt_two_rank_job(["long.toml"], tmp_path, targets)
     assert "granfem: interrupted; finished kt_over_kn values are saved" in err, err
 
 
@@ -258,27 +266,8 @@ def test_sigint_ends_a_two_rank_paper_run_promptly(tmp_path, targets):
         (ROOT / "inputs" / "paper" / "moduli_G408_N2000.toml").read_text()
         .replace('base = "base/', f'base = "{ROOT}/inputs/paper/base/')
         .replace('file = "../', f'file = "{ROOT}/inputs/'))
-    job = subprocess.Popen(["mpiexec", "-n", "2", sys.executable, "-m", "granfem", "paper",
-                            "--quick", "--scenes", str(scenes), "--out", str(tmp_path / "out")],
-                           cwd=tmp_path, env=environment(), text=True,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           start_new_session=True)
-    try:
-        for line in job.stdout:
-            if line.startswith("kt/kn"):
-                break
-        time.sleep(1.0)  # inside the scene's work
-        pids = ranks_of(job.pid)
-        sent = time.monotonic()
-        for rank in targets:
-            os.kill(pids[rank], signal.SIGINT)
-        _, err = job.communicate(timeout=60)  # a hang fails the test
-        assert time.monotonic() - sent < 30
-    finally:
-        if job.poll() is None:
-            os.killpg(job.pid, signal.SIGKILL)
-            job.wait()
-    assert job.returncode != 0
+    err = interrupt_two_rank_job(["paper", "--quick", "--scenes", str(scenes),
+                                  "--out", str(tmp_path / "out")], tmp_path, targets)
     assert "granfem: interrupted" in err, err
 
 
