@@ -23,10 +23,7 @@ from granfem.memory import (
     patch_nodes,
     refuse_if_too_big,
 )
-from granfem.model.dimension import dimension
-
-PLANE = 2  # the dimension of the formats without a header of shapes ('x y r' text, LAMMPS
-           # dumps as read today, [packing.generate]): disks
+from granfem.model.dimension import PLANE, dimension
 
 
 def max_dofs_per_node(d: int) -> int:

@@ -45,6 +45,8 @@ import numpy as np
 from granfem.errors import InputError
 
 SUPPORTED = (2,)          # dimensions whose element maps are written
+PLANE = 2                 # disks: the dimension of the formats that carry no array shapes
+                          # ('x y r' text, LAMMPS dumps as read today, [packing.generate])
 QUANTITIES = ("K", "G", "tensor")
 # d -> the loadings of Eq. 18 (alpha_mag = 1), in the order they are solved: K, G, then the
 # rest of a basis of the d (d + 1) / 2 strain components (the full tensor needs all of them)
