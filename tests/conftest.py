@@ -4,16 +4,53 @@ that write files collectively use ``shared_tmp`` (rank 0's directory, broadcast)
 A test marked ``serial`` runs no collective code in its own process (it checks numpy or
 numba code, or spawns processes of its own, ``mpiexec -n 2`` ones included): under
 ``mpiexec -n 2`` it would only repeat the same serial work on each rank, so it is skipped
-there and runs once, in the one-rank pass."""
+there and runs once, in the one-rank pass. A file whose every test is serial (``pytestmark =
+pytest.mark.serial`` at its top) is not even collected there.
 
+A test marked ``two_rank_pass`` (the paper ``--quick`` check) is deselected by the one-rank
+pass of scripts/test.sh, which checks it on two ranks only; plain ``pytest`` runs it.
+
+Under pytest-xdist's ``--dist loadfile`` the files are handed out in collection order: the
+longest (:data:`LONGEST_FIRST`) go first, so that none of them is the pass's tail."""
+
+import ast
 import gc
+from pathlib import Path
 
 import pytest
 from mpi4py import MPI
 
+# The files of the one-rank pass that take longest, longest first (seconds of one file on a
+# quiet 2-core machine, 4 xdist processes: 2026-12-18); the others follow in name order.
+LONGEST_FIRST = ("test_mpi_aborts.py",   # 33 s, 2-rank jobs of its own
+                 "test_generate.py",     # 28 s, regenerates the shipped 2,000-disk packings
+                 "test_hostile_inputs.py",  # 26 s, one process per case
+                 "test_extremes.py", "test_rigidity.py", "test_threads.py", "test_dem.py",
+                 "test_scripts.py", "test_prestress.py")
+
+
+def serial_file(path: Path) -> bool:
+    """Whether the test file marks all its tests serial at its top (read, not imported)."""
+    try:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, UnicodeDecodeError):
+        return False  # collected as usual: pytest reports what is wrong with it
+    return any(isinstance(node, ast.Assign) and ast.unparse(node.value) == "pytest.mark.serial"
+               and any(isinstance(t, ast.Name) and t.id == "pytestmark" for t in node.targets)
+               for node in tree.body)
+
+
+def pytest_ignore_collect(collection_path, config):
+    if (MPI.COMM_WORLD.Get_size() > 1 and collection_path.suffix == ".py"
+            and collection_path.name.startswith("test_") and serial_file(collection_path)):
+        return True  # every test in it would be skipped: not imported at all
+    return None
+
 
 def pytest_collection_modifyitems(config, items):
     if MPI.COMM_WORLD.Get_size() == 1:
+        rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+        items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: name order
         return
     skip = pytest.mark.skip(reason="serial: runs in the one-rank pass (tests/conftest.py)")
     for item in items:

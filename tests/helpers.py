@@ -50,10 +50,12 @@ def write_quick_scene(directory: Path, text: str = QUICK_SCENE, packing=None) ->
     return write_scene(directory, text, packing or perturbed_lattice(6, 6, seed=2))
 
 
-# what mpiexec needs here (root, more ranks than cores, no CMA in containers)
+# what mpiexec needs here (root, more ranks than cores, no CMA in containers), and ranks that
+# yield their core while they wait for each other (the suite's other processes share the cores)
 MPI_LAUNCH = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
               "OMPI_MCA_rmaps_base_oversubscribe": "1",
-              "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
+              "OMPI_MCA_btl_vader_single_copy_mechanism": "none",
+              "OMPI_MCA_mpi_yield_when_idle": "1"}
 
 
 def child_environment(**extra) -> dict:

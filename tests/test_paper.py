@@ -2,6 +2,11 @@
 draws every figure, and its numbers match stored reference values (tests/data/
 paper_quick_reference.json) within stated tolerances; and the physics the paper states holds.
 
+The tests of the quick run are marked ``two_rank_pass``: scripts/test.sh checks them on two
+ranks only (the run of ``mpiexec -n 2 python -m granfem paper --quick``, whose collective code
+one rank does not reach; granfem.paper has no branch on the number of ranks, and the solvers'
+one-rank path is the one-rank pass's everywhere else). Plain ``pytest`` runs them on one rank.
+
 The references were written by this module from a run on the shipped 2,000-disk packings:
 
     .venv/bin/python tests/test_paper.py --write   # after a deliberate change of packings or
@@ -31,6 +36,7 @@ FIGURES = ("fig3_contact_distribution.png", "fig4_near_singular.png", "fig5_suba
 # round-off, ~1e-14 relative; MUMPS pivots differ more near mechanisms): 1e-7 relative, and
 # 1e-9 kn absolute for moduli that vanish. Statistics of the files are exact (1e-12).
 RTOL_MODULI, ATOL_MODULI, RTOL_EXACT = 1e-7, 1e-9, 1e-12
+QUICK = pytest.mark.two_rank_pass  # the tests that read the quick run (module docstring)
 
 
 def run_quick(out: Path) -> dict:
@@ -91,6 +97,7 @@ def checked_numbers(summary: dict) -> dict:
     return out
 
 
+@QUICK
 def test_every_figure_and_table_is_written(quick):
     out, summary = quick
     for name in FIGURES:
@@ -102,6 +109,7 @@ def test_every_figure_and_table_is_written(quick):
     assert "(8 %)" in text and "(38 %)" in text and "(~40)" in text  # the paper's beside ours
 
 
+@QUICK
 def test_fig5_counts_are_the_records_n_avg(quick):
     """Fig. 5 counts N_avg(m) from the neighbourhoods of the whole network; the orders scenes'
     sub-assembly records carry the same mean in their diagnostics (m = 1-8 at 2,000 disks)."""
@@ -116,6 +124,7 @@ def test_fig5_counts_are_the_records_n_avg(quick):
                                        rtol=1e-12)
 
 
+@QUICK
 def test_numbers_match_the_references(quick):
     _, summary = quick
     reference = json.loads(REFERENCE.read_text())
@@ -134,6 +143,7 @@ def test_numbers_match_the_references(quick):
                                        err_msg=key)
 
 
+@QUICK
 def test_the_papers_physics(quick):
     """What the paper states, asserted on the quick run: K and G proportional to kt/kn as
     kt -> 0 below Γ = 4 (slope within 0.05 of 1, Fig. 9); K finite at kt = 0 above Γ = 4;
@@ -163,6 +173,7 @@ def test_the_papers_physics(quick):
         assert np.max(np.abs(residual)) < 0.02 * n.max(), name
 
 
+@QUICK
 def test_fig4_rebuilds_the_records_worst_patch(quick):
     """Fig. 4 rebuilds the worst patch of m = 2 from the pinv scene's network (unfiltered) at
     its kt/kn: its condition number equals the one the run recorded (1e-6 relative; a
@@ -228,6 +239,7 @@ def test_predictions_below_the_exact_value_are_listed():
     np.testing.assert_allclose(dev, [-96.0, 25.0], rtol=1e-12)
 
 
+@QUICK
 def test_titles_name_the_packing_by_its_coordination_and_history(quick):
     from granfem.paper.figures import title
 

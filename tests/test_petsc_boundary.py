@@ -10,6 +10,8 @@ import sys
 import pytest
 from helpers import child_environment, write_scene
 
+pytestmark = pytest.mark.serial  # each test starts processes of its own: one rank
+
 # runs granfem's command line (python -m granfem) in a fresh interpreter, then says which
 # PETSc modules it loaded
 PROBE = ("import sys, runpy; sys.argv = ['granfem'] + sys.argv[1:]\n"
@@ -45,7 +47,6 @@ def probe(tmp_path, methods, compare=False, *petsc_args, launcher=()):
     return loaded, meta
 
 
-@pytest.mark.serial
 @pytest.mark.parametrize("methods", [["mean_field"], ["mean_field", "mean_field_exact"],
                                      ["subassembly"]], ids=lambda m: "+".join(m))
 def test_run_without_global_solve_never_imports_petsc4py(tmp_path, methods):
@@ -55,7 +56,6 @@ def test_run_without_global_solve_never_imports_petsc4py(tmp_path, methods):
     assert {r["method"] for r in meta["records"]} == set(methods)
 
 
-@pytest.mark.serial
 def test_subassembly_run_on_two_ranks_never_imports_petsc4py(tmp_path):
     """Under MPI the other ranks' DOFs come through mpi4py (GhostExchange), not PETSc."""
     loaded, meta = probe(tmp_path, ["subassembly"], False,
@@ -64,7 +64,6 @@ def test_subassembly_run_on_two_ranks_never_imports_petsc4py(tmp_path):
     assert meta["metadata"]["ranks"] == 2
 
 
-@pytest.mark.serial
 def test_global_solve_starts_petsc_with_the_command_line_options(tmp_path):
     """The control: compare_exact needs the global solve, which starts PETSc lazily, and
     the command line's options still reach its KSP."""
