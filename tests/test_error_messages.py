@@ -13,6 +13,7 @@ HUGE = 100 * 2**20  # 100 MB, the reported case (the command line)
 LARGE = 10 * 2**20  # in-process: the cut does not depend on the size
 
 
+@pytest.mark.serial
 @pytest.mark.parametrize("where", ["value", "key"])
 def test_a_huge_value_or_key_gives_a_short_error(tmp_path, where):
     path = tmp_path / "s.toml"
@@ -31,6 +32,7 @@ def test_a_huge_value_or_key_gives_a_short_error(tmp_path, where):
         assert "contact.lever_arm" in message and "'radius'" in message and message.endswith("'")
 
 
+@pytest.mark.serial
 def test_every_granfem_error_is_cut():
     error = SolverError("global solve: " + "x" * 10**7 + " did not converge")
     text = str(error)

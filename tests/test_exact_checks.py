@@ -63,6 +63,7 @@ def test_the_defaults_pass_both_checks(shared_tmp):
         assert all(s["state"] == "ok" for s in rec["residual"].values())
 
 
+@pytest.mark.serial
 def test_section4_residual_above_tolerance_fails():
     """The second check: a field whose particles are not in equilibrium (Section 4's
     measure above the tolerance and its round-off floor) is an error, not a warning."""

@@ -33,6 +33,7 @@ def write_dump(path, x, r, box, lo=(-3.0, 2.0), cols=("id", "type", "x", "y", "z
                              for c in cols) + "\n")
 
 
+@pytest.mark.serial
 def test_detect_contacts_lattice():
     x, r, box = square_lattice()
     c, shift, gap = detect_contacts(x, r, box, tol=0)
@@ -42,6 +43,7 @@ def test_detect_contacts_lattice():
     assert np.all(gap < 0)
 
 
+@pytest.mark.serial
 def test_detect_contacts_tolerance():
     x = np.array([[1.0, 1.0], [2.0 + 1e-4, 1.0]])
     r = np.array([0.5, 0.5])
@@ -50,6 +52,7 @@ def test_detect_contacts_tolerance():
     assert len(detect_contacts(x, r, box, tol=1e-3)[0]) == 1
 
 
+@pytest.mark.serial
 def test_lammps_dump_roundtrip(tmp_path):
     x, r, box = square_lattice()
     rng = np.random.default_rng(0)
@@ -67,6 +70,7 @@ def test_lammps_dump_roundtrip(tmp_path):
     packing.validate()
 
 
+@pytest.mark.serial
 def test_lammps_diameter_column(tmp_path):
     x, r, box = square_lattice()
     path = tmp_path / "a.dump"
@@ -74,6 +78,7 @@ def test_lammps_diameter_column(tmp_path):
     assert np.allclose(read_lammps_dump(path).r, r)
 
 
+@pytest.mark.serial
 @pytest.mark.parametrize("edit, field", [
     (lambda s: s.replace("radius", "mass"), "line 9"),
     (lambda s: s.replace("ITEM: BOX BOUNDS pp pp pp", "ITEM: BOX BOUNDS ff pp pp"), "line 5"),
@@ -91,6 +96,7 @@ def test_lammps_malformed(tmp_path, edit, field):
     assert str(path) in str(err.value) and field in err.value.field
 
 
+@pytest.mark.serial
 def test_lammps_bad_number(tmp_path):
     x, r, box = square_lattice()
     path = tmp_path / "bad.dump"
@@ -102,6 +108,7 @@ def test_lammps_bad_number(tmp_path):
         read_lammps_dump(path)
 
 
+@pytest.mark.serial
 def test_xyr_text_and_csv(tmp_path):
     x, r, box = square_lattice()
     txt = tmp_path / "p.txt"
@@ -118,6 +125,7 @@ def test_xyr_text_and_csv(tmp_path):
         assert np.allclose(p.x, x) and np.allclose(p.r, r)
 
 
+@pytest.mark.serial
 def test_xyr_errors(tmp_path):
     path = tmp_path / "p.txt"
     path.write_text("1 1 0.5\n2 2\n")
@@ -133,6 +141,7 @@ def test_xyr_errors(tmp_path):
         read_any(tmp_path / "p.xyz")
 
 
+@pytest.mark.serial
 @pytest.mark.parametrize("count", ["0", "-5"])
 def test_lammps_zero_or_negative_atom_count(tmp_path, count):
     x, r, box = square_lattice()
@@ -144,6 +153,7 @@ def test_lammps_zero_or_negative_atom_count(tmp_path, count):
     assert err.value.field == "line 4"
 
 
+@pytest.mark.serial
 def test_lammps_binary_dump_is_refused(tmp_path):
     path = tmp_path / "dump.bin.lammpstrj"
     path.write_bytes(np.arange(64, dtype=np.int64).tobytes())
@@ -170,6 +180,7 @@ def write_local(path, pairs, force=None, step=100, box=(6.0, 6.0), lo=(-3.0, 2.0
             f.write(" ".join(row) + "\n")
 
 
+@pytest.mark.serial
 def test_lammps_dump_local_contacts_as_lammps_saw_them(tmp_path):
     """Contacts and forces from a dump local, by atom id, beside the per-atom dump: a square
     lattice squeezed by 1e-3 (every neighbour pair overlaps), with one pair left out of the
@@ -209,6 +220,7 @@ def test_lammps_dump_local_contacts_as_lammps_saw_them(tmp_path):
     assert packing.attrs["contact_comparison"]["gap_range_only_given"][0] > 0
 
 
+@pytest.mark.serial
 def test_lammps_dump_local_errors(tmp_path):
     x, r, box = square_lattice()
     atoms = tmp_path / "dump.atoms"

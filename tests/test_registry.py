@@ -103,6 +103,7 @@ def test_a_new_method_is_one_registration(shared_tmp, probe):
     assert any("probe variant=b" in w for w in meta["warnings"])
 
 
+@pytest.mark.serial
 def test_unregistered_is_gone(probe):
     registry.unregister("probe")
     try:
@@ -113,6 +114,7 @@ def test_unregistered_is_gone(probe):
         registry.register(probe_module([]))  # the fixture unregisters it
 
 
+@pytest.mark.serial
 def test_clashing_registrations_are_refused(probe):
     with pytest.raises(ValueError, match="registered already"):
         registry.register(probe_module([]))
@@ -126,6 +128,7 @@ def test_clashing_registrations_are_refused(probe):
                                  needs=("patches",)))
 
 
+@pytest.mark.serial
 def test_the_builtin_methods_and_their_columns():
     """The four methods of the paper, the CSV columns they make (those of the shipped
     results), and selectors checked against their axes."""
@@ -141,6 +144,7 @@ def test_the_builtin_methods_and_their_columns():
         registry.row("global", order=2)
 
 
+@pytest.mark.serial
 def test_allowed_values_are_those_of_the_code_that_uses_them():
     from granfem.model.dimension import QUANTITIES
     from granfem.model.element import LEVER_ARMS
@@ -154,6 +158,7 @@ def test_allowed_values_are_those_of_the_code_that_uses_them():
     assert full["analysis"]["predictors"].choices is registry.PREDICTORS
 
 
+@pytest.mark.serial
 def test_merged_keeps_every_declared_order():
     assert registry.merged([("p",), ("o", "p", "s")]) == ("o", "p", "s")
     assert registry.merged([("a",), ("x", "y", "a"), ("a", "z")]) == ("x", "y", "a", "z")

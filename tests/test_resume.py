@@ -91,6 +91,7 @@ def test_settings_that_change_finished_rows_are_another_scene(shared_tmp, line, 
     assert info.value.field == "output.dir" and "another scene" in info.value.expected
 
 
+@pytest.mark.serial
 def test_ratio_labels_are_exact_and_distinct():
     assert [ratio_label(r) for r in (0.5, 1.0, 1e-4, 0.0)] == ["0.5", "1", "0.0001", "0"]
     values = [0.5, 0.5000001, 0.1, 0.10000004, 0.1 + 1e-17, np.nextafter(0.5, 1.0), 1e-5]

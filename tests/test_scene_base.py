@@ -8,6 +8,8 @@ import pytest
 from granfem import scene as scenes
 from granfem.errors import InputError
 
+pytestmark = pytest.mark.serial  # scenes read, no collective code: the one-rank pass
+
 
 def write(path, text):
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,8 @@ from granfem.errors import InputError
 from granfem.study import run
 
 SCENE = GLOBAL_SCENE
+# a scene read in this process alone (its own tmp_path): no collective code, the one-rank pass
+SERIAL = pytest.mark.serial
 
 
 def error_of(tmp_path, options: str) -> InputError:
@@ -25,6 +27,7 @@ def error_of(tmp_path, options: str) -> InputError:
     return info.value
 
 
+@SERIAL
 @pytest.mark.parametrize("options, word", [
     ("{ ksp_type = 'python', ksp_python_type = 'mod.Ctx' }", "python"),
     ("{ pc_type = 'python' }", "python"),
@@ -75,6 +78,7 @@ def test_options_that_load_code_or_reach_outside_are_refused(tmp_path, options, 
     assert err.field.startswith("solver.options.") and word in err.expected, err
 
 
+@SERIAL
 @pytest.mark.parametrize("options", [
     "{ mat_mumps_icntl_2 = 6, mat_mumps_icntl_4 = 3 }",  # diagnostics on standard output
     "{ mat_mumps_icntl_1 = 0, mat_mumps_icntl_2 = -1, mat_mumps_icntl_3 = '6' }",
@@ -87,6 +91,7 @@ def test_options_that_print_or_write_nothing_are_allowed(tmp_path, options):
     assert scenes.load(path)["solver"]["options"]
 
 
+@SERIAL
 def test_inner_solver_options_are_allowed(tmp_path):
     options = {"ksp_type": "cg", "pc_type": "bjacobi", "sub_pc_type": "icc",
                "mg_levels_ksp_type": "chebyshev", "mg_levels_sub_pc_type": "sor",
@@ -94,6 +99,7 @@ def test_inner_solver_options_are_allowed(tmp_path):
     assert scenes.solver_options("s.toml", options, tmp_path) == options
 
 
+@SERIAL
 def test_viewer_files_stay_relative_and_go_to_the_output_folder(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text("[packing]\nfile = 'p.h5'\n[output]\ndir = 'out'\n[solver]\n"
@@ -112,6 +118,7 @@ def test_viewer_files_stay_relative_and_go_to_the_output_folder(tmp_path):
     assert (out / "logs" / "K.bin").is_file() and (out / "logs" / "K.bin.info").is_file()
 
 
+@SERIAL
 @pytest.mark.parametrize("planted", ["link", "link/keep.txt", "keep.txt.info"])
 def test_a_symlink_in_the_output_folder_cannot_lead_a_viewer_outside(tmp_path, planted):
     """out/link -> elsewhere (a folder or a file; a binary viewer's NAME.info too): refused
@@ -141,6 +148,7 @@ def test_a_symlink_in_the_output_folder_cannot_lead_a_viewer_outside(tmp_path, p
     assert (elsewhere / "keep.txt.info").read_text() == "keep"
 
 
+@SERIAL
 def test_a_hard_link_in_the_output_folder_cannot_lead_a_viewer_outside(tmp_path):
     (tmp_path / "out").mkdir()
     (tmp_path / "keep.txt").write_text("keep")
@@ -150,6 +158,7 @@ def test_a_hard_link_in_the_output_folder_cannot_lead_a_viewer_outside(tmp_path)
     assert (tmp_path / "keep.txt").read_text() == "keep"
 
 
+@SERIAL
 def test_a_viewer_file_that_is_a_folder_is_an_input_error(tmp_path):
     (tmp_path / "out" / "r.txt").mkdir(parents=True)
     path = tmp_path / "s.toml"

@@ -7,6 +7,8 @@ from granfem import scene as scenes
 from granfem.errors import InputError
 from granfem.packing.lattice import perturbed_lattice
 
+pytestmark = pytest.mark.serial  # scenes read, no collective code: the one-rank pass
+
 
 def error_of(tmp_path, text) -> InputError:
     path = tmp_path / "s.toml"

@@ -33,6 +33,7 @@ xdmf = true
 """
 
 
+@pytest.mark.serial
 @pytest.mark.parametrize("text, field", [
     ("[packing]\nfile = 'p.h5'\n[contact]\nkt = 1\n", "contact.kt"),
     ("[packing]\nfile = 'p.h5'\n[contakt]\nkn = 1\n", "contakt"),
@@ -60,6 +61,7 @@ def test_scene_errors_name_the_key(tmp_path, text, field):
     assert info.value.field == field and str(path) in str(info.value)
 
 
+@pytest.mark.serial
 def test_resolved_scene_round_trips(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(BASIC)

@@ -40,6 +40,7 @@ def gathered(field, comm):
 
 
 # -- neighbourhoods (Fig. 2) -------------------------------------------------------------
+@pytest.mark.serial
 def test_hop_sets_hand_made():
     """A hand-drawn graph: a path 0-1-2-3, a branch 1-4-5, a triangle 2-3-6 and a second
     contact 2-3 (another periodic image), which must not count twice."""
@@ -61,6 +62,7 @@ def test_hop_sets_hand_made():
         hop_sets(indptr, indices, [0], 0)
 
 
+@pytest.mark.serial
 def test_hop_sets_wrap_around_a_small_box():
     """Triangular lattice: N(p; m) = 1 + 3 m (m - 1) while the rings fit in the box. In a
     4 x 4 periodic box the rings wrap onto themselves (the 12 images of ring 2 are 8
@@ -312,6 +314,7 @@ def test_ring_elimination_equals_dense_cholesky():
         system.destroy()
 
 
+@pytest.mark.serial
 def test_lapack_cholesky_binding_against_numpy():
     from granfem.solvers.patches import cholesky_in_place
 
@@ -325,6 +328,7 @@ def test_lapack_cholesky_binding_against_numpy():
     assert cholesky_in_place(singular) > 0  # not positive definite: LAPACK's info
 
 
+@pytest.mark.serial
 def test_native_kernels_build_from_source(tmp_path):
     """The C kernels compile with the machine's gcc and LAPACK, and the built library
     factorises like numpy (a fresh build, not the installed one)."""
