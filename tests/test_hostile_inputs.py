@@ -118,10 +118,13 @@ def case_packing_scaled_by_1e300(d):
 
 
 def _tampered(d, edit):
+    """A finished run's results.json, edited: the run is made in this process (what is
+    tested is the second run, on the command line)."""
+    from granfem.study import run
+
     write_packing(d / "packing.h5", lattice())
     (d / "s.toml").write_text(scene_text())
-    subprocess.run([sys.executable, "-m", "granfem", "s.toml"], cwd=d, check=True,
-                   capture_output=True)
+    run(scenes.load(d / "s.toml"))
     path = d / "out" / "results.json"
     data = json.loads(path.read_text())
     edit(data["records"])
