@@ -21,7 +21,7 @@ import pytest
 from mpi4py import MPI
 
 # The files of the one-rank pass that take longest, longest first (seconds of one file on a
-# quiet 2-core machine, 4 xdist processes: 2026-12-18); the others follow in name order.
+# quiet 2-core machine, 4 xdist processes, measured 2026-12-17); the others follow in name order.
 LONGEST_FIRST = ("test_mpi_aborts.py",   # 33 s, 2-rank jobs of its own
                  "test_generate.py",     # 28 s, regenerates the shipped 2,000-disk packings
                  "test_hostile_inputs.py",  # 26 s, one process per case
@@ -56,6 +56,16 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("serial"):
             item.add_marker(skip)
+
+
+def pytest_collection_finish(session):
+    """Everything that exists once the tests are collected (the modules, the items, the
+    libraries' state) is moved out of the collector's sight (gc.freeze): the collection after
+    each test (below) then looks only at what the tests made, in milliseconds rather than
+    the ~0.05-0.1 s a full collection costs per test in a process that has loaded PETSc,
+    numba and matplotlib."""
+    gc.collect()
+    gc.freeze()
 
 
 @pytest.fixture
