@@ -28,6 +28,7 @@ from granfem import resources
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy, computes_exact, registry
+from granfem.model.dimension import dimension
 from granfem.model.network import network_of
 from granfem.output import folder, manifest
 from granfem.output.manifest import atomic_write
@@ -209,7 +210,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
         packing = load_packing(scene, comm)
     with phases("filter"):
         result = filter_contacts(packing.n_particles, packing.contacts,
-                                 enabled=scene["packing"]["filter"])
+                                 dimension(packing.dim), enabled=scene["packing"]["filter"])
     with phases("network"):
         network = agreed(comm, model_network, packing, result)
         pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")

@@ -15,6 +15,7 @@ from granfem.generator.generate import (
     stored_contact_forces,
 )
 from granfem.generator.protocol import generator_versions
+from granfem.model.dimension import dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing
@@ -22,6 +23,7 @@ from granfem.packing.io import read_packing
 pytestmark = pytest.mark.serial  # no collective code: runs in the one-rank pass
 
 INPUTS = Path(__file__).resolve().parents[1] / "inputs"
+DISKS = dimension(2)  # the paper's (2D) criteria on hand-built contact graphs
 PAPER = {"G353": 3.53, "G408": 4.08, "G408f": 4.08, "G429": 4.29}
 
 
@@ -33,7 +35,7 @@ def core(k=5):
 def test_filter_chain_of_two_contact_particles():
     # core 0..4, chain 0 - 5 - 6 - 1 (Fig. 4 left): 5 and 6 have two contacts each
     contacts = np.array(core() + [(0, 5), (5, 6), (6, 1)])
-    fr = filter_contacts(7, contacts)
+    fr = filter_contacts(7, contacts, DISKS)
     assert fr.keep.tolist() == [True] * 10 + [False] * 3
     assert fr.removed_contacts == {"min_two_contacts": 0, "no_two_contact_chains": 3,
                                    "three_contact_stability": 0}
@@ -44,7 +46,7 @@ def test_filter_fig4_right():
     # red particle 5 with three contacts: to core particle 0 and to green 6, 7, each of which
     # has one more contact with the core -> 5 loses its contacts, then 6 and 7 have one each
     contacts = np.array(core() + [(5, 0), (5, 6), (5, 7), (6, 1), (7, 2)])
-    fr = filter_contacts(8, contacts)
+    fr = filter_contacts(8, contacts, DISKS)
     assert fr.keep.tolist() == [True] * 10 + [False] * 5
     assert fr.removed_contacts["three_contact_stability"] == 3
     assert fr.removed_contacts["min_two_contacts"] == 2
@@ -55,14 +57,14 @@ def test_filter_fig4_right():
 def test_filter_three_contact_particle_with_one_two_contact_neighbour_is_kept():
     # as above but green 7 has two core contacts (three in all): only one two-contact neighbour
     contacts = np.array(core() + [(5, 0), (5, 6), (5, 7), (6, 1), (7, 2), (7, 3)])
-    fr = filter_contacts(8, contacts)
+    fr = filter_contacts(8, contacts, DISKS)
     assert fr.keep.all()
 
 
 def test_filter_dangling_branch_cascades():
     # 0..4 core, branch 0 - 5 - 6: 6 has one contact; once removed 5 has one
     contacts = np.array(core() + [(0, 5), (5, 6)])
-    fr = filter_contacts(7, contacts)
+    fr = filter_contacts(7, contacts, DISKS)
     assert fr.removed_contacts["min_two_contacts"] == 2
     assert fr.keep.sum() == 10
     assert fr.rattlers == 0 and fr.active.sum() == 5
@@ -94,7 +96,8 @@ def check_shipped(path, n):
     theta, E = contact_distribution(packing)
     assert len(E) == 360 and abs(E.sum() * (2 * np.pi / 360) - 1) < 1e-12
     if "filter_keep" in packing.extra:
-        keep = filter_contacts(packing.n_particles, packing.contacts).keep
+        keep = filter_contacts(packing.n_particles, packing.contacts,
+                               dimension(packing.dim)).keep
         assert np.array_equal(packing.extra["filter_keep"], keep)
 
 

@@ -15,6 +15,7 @@ import pytest
 from granfem import memory, resources
 from granfem import scene as scenes
 from granfem.errors import InputError
+from granfem.model.dimension import dimension
 from granfem.model.neighbourhood import adjacency
 from granfem.model.network import network_of
 from granfem.packing.filtering import filter_contacts
@@ -163,7 +164,8 @@ def test_orders_beyond_the_particle_count_are_refused_before_reading(tmp_path, o
 
 def network_of_file(path):
     packing = read_packing(path)
-    return network_of(packing, filter_contacts(packing.n_particles, packing.contacts))
+    return network_of(packing, filter_contacts(packing.n_particles, packing.contacts,
+                                               dimension(packing.dim)))
 
 
 @pytest.mark.parametrize("order", [50, 30])

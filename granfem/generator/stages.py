@@ -17,6 +17,7 @@ import numpy as np
 
 from granfem.generator.params import PROTOCOL_VERSION, GenerationError
 from granfem.generator.statistics import packing_statistics
+from granfem.model.dimension import dimension
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
 from granfem.solvers.threads import threading_metadata
@@ -89,7 +90,8 @@ def to_packing(dem: DEM, p: dict, elapsed=0.0, history=(), generator="granfem.ge
     packing = Packing(dem.box.copy(), dem.x.copy(), dem.r.copy(), contacts, shift,
                       extra={"fn": fn, "ft": ft}, attrs=attrs, source="<generate>")
     packing.validate()
-    packing.extra["filter_keep"] = filter_contacts(len(dem.r), contacts).keep
+    packing.extra["filter_keep"] = filter_contacts(len(dem.r), contacts,
+                                                   dimension(packing.dim)).keep
     for k, v in packing_statistics(packing).items():
         attrs[f"stat_{k}"] = v
     return packing

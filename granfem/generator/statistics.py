@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from granfem.model.dimension import dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
@@ -44,7 +45,7 @@ def packing_statistics(packing: Packing) -> dict:
     contact, the paper's count; and after filtering), filtering, fabric; with stored forces
     also the pressure, stress, Section 4's residual and the sliding contacts."""
     N = packing.n_particles
-    fr = filter_contacts(N, packing.contacts)
+    fr = filter_contacts(N, packing.contacts, dimension(packing.dim))
     m_all = packing.n_contacts
     m_kept = int(fr.keep.sum())
     n_active = int(fr.active.sum())
@@ -112,7 +113,8 @@ def contact_distribution(packing: Packing, bins_deg=1.0, filtered=True):
     """E(theta) on [0, 2 pi) with ``bins_deg`` bins; each contact counted at theta and theta+pi."""
     l = packing.branch()
     if filtered:
-        l = l[filter_contacts(packing.n_particles, packing.contacts).keep]
+        l = l[filter_contacts(packing.n_particles, packing.contacts,
+                              dimension(packing.dim)).keep]
     th = np.mod(np.arctan2(l[:, 1], l[:, 0]), 2 * np.pi)
     th = np.concatenate([th, np.mod(th + np.pi, 2 * np.pi)])
     nb = int(round(360 / bins_deg))

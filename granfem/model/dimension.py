@@ -116,6 +116,13 @@ class Dimension:
         """Rows of B per contact: the normal, and the d - 1 tangential directions if k_t > 0."""
         return 1 + (self.d - 1 if rotations else 0)
 
+    @property
+    def holding_contacts(self) -> int:
+        """The fewest contacts that hold a particle whose neighbours are fixed: d, with or
+        without k_t (d normals span the translations; d contact points fix a rigid body,
+        fewer leave it turning about their span: docs/filtering_3d.md). Section 4's filter."""
+        return self.d
+
     def ball_measure(self, radius) -> np.ndarray:
         """Area of a disk (d = 2) or volume of a sphere (d = 3) of each radius."""
         return _UNIT_BALL[self.d] * np.asarray(radius, dtype=float) ** self.d

@@ -121,7 +121,7 @@ def morton_order(position: np.ndarray, box: np.ndarray, bits: int = 16) -> np.nd
 def build_network(packing: Packing, filtering: bool = True) -> Network:
     """The network of Section 4: rattlers removed, then (if ``filtering``) unstable contacts."""
     return network_of(packing, filter_contacts(packing.n_particles, packing.contacts,
-                                               enabled=filtering))
+                                               dimension(packing.dim), enabled=filtering))
 
 
 def network_of(packing: Packing, result: FilterResult) -> Network:
