@@ -1,4 +1,5 @@
-"""Exact combinatorial counts of the floppy modes of a periodic contact network (pebble games).
+"""Exact counts of the floppy modes of a periodic contact network: pebble games (2D, any N)
+and the numerical rank of the kinematic matrix (any d, small N).
 
 The global system of granfem (Eqs. 14-16 over the whole assembly) is the stiffness of a
 periodic framework on a *fixed* torus: the unknowns are periodic fluctuations, the box does
@@ -60,6 +61,20 @@ extended for the balanced count. An edge e = (u, v) joins the independent set I 
 
 Balance of R is checked by giving every vertex of I[R] a potential phi in Z^2 along a
 spanning tree (phi(q) = phi(p) + gain) and testing every other edge and e against it.
+
+In 3D no pebble game decides bar (k_t = 0) rigidity, and the 2D proof for pinned bodies
+does not carry over either (Dimension.pebble_game). There the count is the numerical rank
+of the kinematic (compatibility) matrix B itself, the element's rows of every contact
+(Dimension.kinematic_matrix) with the network's real geometry, so it needs no genericity
+assumption: floppy_modes = dofs - d - rank(B), the d periodic translations being the
+trivial null space (a rotation is not periodic). The rank is read off the spectrum of the
+Gram matrix (B^T B or B B^T, the smaller; columns scaled to unit norm, which leaves the
+rank unchanged and puts translations and rotations in one unit): an eigenvalue below
+ZERO_EIGENVALUE of the largest (a singular value below 1e-5 of the largest) is a zero,
+and the result carries the largest zero and the smallest non-zero singular value so that
+a caller can see the gap. A dense symmetric eigensolve costs O(n^3) time and n^2 doubles
+(n the smaller side): it runs up to RANK_DOFS_LIMIT DOFs (2,000 spheres with rotations,
+4,000 without; docs/filtering_3d.md has the measured times) and refuses beyond.
 """
 
 from __future__ import annotations
@@ -69,6 +84,8 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
 
 from granfem.model.dimension import dimension
 
@@ -426,13 +443,109 @@ def count(network, rotations: bool) -> RigidityCount:
 _COUNTS: dict = {}  # (contacts and gains digest, rotations) -> RigidityCount, per process
 
 
-def floppy_modes_exact(network, rotations: bool) -> int:
-    """The ``floppy_modes_exact`` column of a study: count(network, rotations).floppy_modes,
-    computed once per network and contact model in a process (50,000 disks: 0.1-14 s for
-    bars, 11-23 s for bodies on the shipped packings, one core)."""
-    digest = hashlib.sha1(np.ascontiguousarray(network.contacts).tobytes()
-                          + periodic_gains(network).tobytes()).hexdigest()
+def floppy_modes_exact(network, rotations: bool) -> int | None:
+    """The ``floppy_modes_exact`` column of a study, computed once per network and contact
+    model in a process: count(network, rotations).floppy_modes where a pebble game decides
+    the dimension (50,000 disks: 0.1-14 s for bars, 11-23 s for bodies on the shipped
+    packings, one core), else rank_count(network, rotations).floppy_modes up to
+    RANK_DOFS_LIMIT DOFs, and None (not counted) beyond."""
+    dim = network.dim
+    game = dim.pebble_game
+    if not game and dim.dofs_per_node(rotations) * network.n_nodes > RANK_DOFS_LIMIT:
+        return None
+    parts = [np.ascontiguousarray(network.contacts), periodic_gains(network)]
+    if not game:  # the rank depends on the geometry too
+        parts += [np.ascontiguousarray(network.branch), np.ascontiguousarray(network.radius)]
+    digest = hashlib.sha1(b"".join(a.tobytes() for a in parts)).hexdigest()
     key = (digest, network.n_nodes, bool(rotations))
     if key not in _COUNTS:
-        _COUNTS[key] = count(network, rotations)
+        _COUNTS[key] = count(network, rotations) if game else rank_count(network, rotations)
     return _COUNTS[key].floppy_modes
+
+
+# -- the numerical rank of the kinematic matrix (any d, small N) ----------------------------
+RANK_DOFS_LIMIT = 12_000   # the largest DOF count rank_count takes: a 12,000^2 Gram matrix
+                           # is 1.15 GB; time measured in docs/filtering_3d.md
+ZERO_EIGENVALUE = 1e-10    # Gram eigenvalue / the largest counted as zero (sigma < 1e-5)
+
+
+@dataclass(frozen=True)
+class RankCount:
+    """The floppy modes of a network (or of its free part, the rest held) by the rank."""
+
+    dofs: int                  # free DOFs
+    constraints: int           # rows of B acting on them
+    rank: int                  # numerical rank of B
+    trivial: int               # the d periodic translations (0 when some node is held)
+    floppy_modes: int          # dofs - trivial - rank
+    self_stresses: int         # constraints - rank
+    maxwell_floppy_modes: int  # max(0, dofs - trivial - constraints), a lower bound
+    largest_zero: float        # the largest singular value counted as zero, over the largest
+    smallest_nonzero: float    # the smallest counted as non-zero, over the largest
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def compatibility_matrix(n_nodes: int, contacts, b) -> sp.csr_matrix:
+    """The kinematic matrix of a network: contact c's rows b[c] (Delta_local = B W, shape
+    (rows, 2 width): the DOFs of its tail p, then of its head q) placed in the columns of p
+    and q. Shape (M rows, n_nodes width)."""
+    contacts = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
+    b = np.asarray(b, dtype=float)
+    m, rows, two_width = b.shape
+    width = two_width // 2
+    local = np.arange(width)
+    cols = np.concatenate([contacts[:, :1] * width + local, contacts[:, 1:] * width + local],
+                          axis=1)  # (M, 2 width)
+    row = np.arange(m * rows).reshape(m, rows)
+    return sp.csr_matrix((b.ravel(), (np.repeat(row, two_width, axis=1).ravel(),
+                                      np.tile(cols, (1, rows)).ravel())),
+                         shape=(m * rows, n_nodes * width))
+
+
+def numerical_count(n_nodes: int, contacts, b, dim, held=None,
+                    limit: int = RANK_DOFS_LIMIT) -> RankCount:
+    """Floppy modes by the numerical rank of the kinematic matrix (module docstring) of the
+    contacts ``contacts`` with the element rows ``b`` (Dimension.kinematic_matrix) in the
+    dimension ``dim``. ``held``: a bool mask of nodes held fixed (their DOFs removed; the
+    count is then that of the others' mechanisms whatever the held ones do, and no motion
+    is trivial). A matrix of more than ``limit`` free DOFs is refused (ValueError)."""
+    c = compatibility_matrix(n_nodes, contacts, b)
+    c.eliminate_zeros()
+    width = c.shape[1] // max(n_nodes, 1)
+    free = np.ones(n_nodes, dtype=bool) if held is None else ~np.asarray(held, dtype=bool)
+    c = c[:, np.repeat(free, width)]
+    c = c[np.flatnonzero(np.diff(c.indptr) > 0)]  # rows acting on the free DOFs
+    dofs, constraints = c.shape[1], c.shape[0]
+    if min(dofs, constraints) > limit:
+        raise ValueError(f"the rank count is dense: {dofs} DOFs and {constraints} "
+                         f"constraints exceed its limit of {limit} (RANK_DOFS_LIMIT; the "
+                         f"pebble game counts 2D networks of any size)")
+    trivial = dim.translations if held is None or not np.any(held) else 0
+    norm = np.sqrt(np.asarray(c.multiply(c).sum(axis=0))).ravel()
+    c = c @ sp.diags(np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 0.0))
+    gram = (c.T @ c if dofs <= constraints else c @ c.T).toarray()
+    eig = (scipy.linalg.eigh(gram, eigvals_only=True, overwrite_a=True, check_finite=False)
+           if len(gram) else np.zeros(0))
+    top = eig.max() if len(eig) and eig.max() > 0 else 1.0
+    zero = eig <= ZERO_EIGENVALUE * top
+    sigma = np.sqrt(np.clip(eig, 0.0, None) / top)
+    rank = int(np.sum(~zero))
+    return RankCount(dofs=dofs, constraints=constraints, rank=rank, trivial=trivial,
+                     floppy_modes=dofs - trivial - rank, self_stresses=constraints - rank,
+                     maxwell_floppy_modes=max(0, dofs - trivial - constraints),
+                     largest_zero=float(sigma[zero].max()) if zero.any() else 0.0,
+                     smallest_nonzero=float(sigma[~zero].min()) if rank else 0.0)
+
+
+def rank_count(network, rotations: bool, lever_arm: str = "contact_point", held=None,
+               limit: int = RANK_DOFS_LIMIT) -> RankCount:
+    """numerical_count of a network (granfem.model.network) with the rows of its element
+    (Dimension.kinematic_matrix) and ``lever_arm``: ``contact_point`` (default) makes a
+    contact a pin, the model the 2D pebble game counts; ``radius`` (the paper's) is the
+    null space of the global matrix itself."""
+    b = network.dim.kinematic_matrix(network.normal, network.tangent, network.arms(lever_arm),
+                                     rotations)
+    return numerical_count(network.n_nodes, network.contacts, b, network.dim, held=held,
+                           limit=limit)
