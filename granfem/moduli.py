@@ -69,15 +69,18 @@ def energy_density(system, delta: np.ndarray) -> float:
 
 
 def bulk_shear_from_stress(sigma: dict, dim) -> Moduli:
-    """Eq. 19 for the loadings of Eq. 18 with alpha_mag = 1 (those of ``sigma``)."""
+    """Eq. 19 for the loadings of Eq. 18 with alpha_mag = 1 (those of ``sigma``); G the mean
+    over the dimension's shear loadings (granfem.model.dimension.Dimension.shear_modulus)."""
+    shear = all(name in sigma for name in dim.shear_loadings)
     return Moduli(K=dim.bulk_from_stress(sigma["K"]) if "K" in sigma else None,
-                  G=dim.shear_from_stress(sigma["G"]) if "G" in sigma else None, dim=dim)
+                  G=dim.shear_modulus(sigma=sigma) if shear else None, dim=dim)
 
 
 def bulk_shear_from_energy(energy: dict, dim) -> Moduli:
     """Eq. 9: Pi = M eps_ij eps_ij (in 2D eps_ij eps_ij = 2 for both loadings of Eq. 18)."""
+    shear = all(name in energy for name in dim.shear_loadings)
     return Moduli(K=dim.bulk_from_energy(energy["K"]) if "K" in energy else None,
-                  G=dim.shear_from_energy(energy["G"]) if "G" in energy else None, dim=dim)
+                  G=dim.shear_modulus(energy=energy) if shear else None, dim=dim)
 
 
 def isotropic_projection(c_voigt: np.ndarray, dim):

@@ -1,14 +1,12 @@
 """The dimension as data (granfem.model.dimension): the tables of d = 2 and d = 3, the moduli
-relations that must reproduce Eqs. 18-19 in 2D, and the refusal of a 3D packing."""
+relations that must reproduce Eqs. 18-19 in 2D, and the contact frames of 3D."""
 
 import numpy as np
 import pytest
 
-from granfem.errors import InputError
 from granfem.model.dimension import SUPPORTED, dimension
 from granfem.model.network import build_network
-from granfem.packing.io import Packing
-from granfem.packing.lattice import perturbed_lattice
+from granfem.packing.lattice import perturbed_lattice, simple_cubic_lattice
 
 pytestmark = pytest.mark.serial  # numpy checks: no collective code
 EPS = 100 * np.finfo(float).eps
@@ -29,7 +27,14 @@ def test_node_dofs_and_strain_components(d, dofs, dofs_kt0, strains):
     # the loadings span every strain component (the full tensor needs them all)
     basis = np.column_stack([dim.voigt_strain(dim.strain(n)) for n in dim.loadings])
     assert np.linalg.matrix_rank(basis) == strains
-    assert dim.loadings_for(["K"]) == ("K",) and dim.loadings_for(["G", "K"]) == ("K", "G")
+    assert dim.loadings_for(["K"]) == ("K",)
+    assert dim.loadings_for(["G", "K"]) == ("K",) + dim.shear_loadings
+    # G: the paper's one pure shear in 2D; in 3D the five deviatoric loadings, orthogonal
+    assert dim.shear_loadings == (("G",) if d == 2 else ("G", "G2", "S23", "S13", "S12"))
+    gram = np.array([[np.sum(dim.strain(a) * dim.strain(b)) for b in dim.shear_loadings]
+                     for a in dim.shear_loadings])
+    np.testing.assert_allclose(gram - np.diag(np.diag(gram)), 0.0, atol=EPS)
+    assert all(abs(np.trace(dim.strain(n))) < EPS for n in dim.shear_loadings)
     assert dim.loadings_for(["tensor"]) == tuple(dim.loadings)
 
 
@@ -106,31 +111,19 @@ def test_uniform_strain_is_the_voigt_average(d):
         assert (k_voigt, g_voigt) == (kn / 4.0, kn * (1.0 + kt / kn) / 8.0)
 
 
-def packing_3d() -> Packing:
-    """A simple cubic packing of touching spheres: x of shape (N, 3)."""
-    g = np.arange(3, dtype=float)
-    x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T + 0.5
-    index = {tuple(p.astype(int)): i for i, p in enumerate(x - 0.5)}
-    contacts, shift = [], []
-    for p, i in index.items():
-        for axis in range(3):
-            q = list(p)
-            q[axis] = (q[axis] + 1) % 3
-            contacts.append((i, index[tuple(q)]))
-            s = [0, 0, 0]
-            s[axis] = 1 if p[axis] == 2 else 0
-            shift.append(s)
-    return Packing(box=np.full(3, 3.0), x=x, r=np.full(len(x), 0.5), contacts=np.array(contacts),
-                   shift=np.array(shift), source="spheres.h5").validate()
-
-
-def test_3d_packing_is_refused_not_computed():
-    """A packing of spheres reads (the packing's dimension is data) but the model refuses it
-    with one line naming the file and the field, rather than wrong numbers."""
-    packing = packing_3d()
-    assert packing.dim == 3 and 3 not in SUPPORTED
-    with pytest.raises(InputError, match=r"spheres\.h5.*x.*3D not yet supported"):
-        build_network(packing)
+def test_3d_packing_has_right_handed_contact_frames():
+    """A packing of spheres (x of shape (N, 3)) is a 3D network: every contact frame
+    (n, t_1, t_2) is orthonormal and right-handed, whatever the direction of n."""
+    network = build_network(simple_cubic_lattice(3, 3, 3))
+    assert network.dim.d == 3 and 3 in SUPPORTED
+    rng = np.random.default_rng(4)
+    branch = np.vstack([rng.normal(size=(500, 3)), np.eye(3), -np.eye(3), [[1.0, 1.0, 1.0]]])
+    normal, tangent, length = network.dim.contact_frames(branch)
+    frame = network.dim.frame(normal, tangent)
+    np.testing.assert_allclose(frame @ frame.transpose(0, 2, 1),
+                               np.broadcast_to(np.eye(3), frame.shape), atol=EPS)
+    np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=EPS)
+    np.testing.assert_allclose(normal * length[:, None], branch, rtol=EPS)
 
 
 def test_plane_packing_has_dimension_two():

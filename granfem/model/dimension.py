@@ -44,7 +44,7 @@ import numpy as np
 
 from granfem.errors import InputError
 
-SUPPORTED = (2,)          # dimensions whose element maps are written
+SUPPORTED = (2, 3)        # dimensions whose element maps are written
 PLANE = 2                 # disks: the dimension of the formats that carry no array shapes
                           # ('x y r' text, LAMMPS dumps as read today, [packing.generate])
 QUANTITIES = ("K", "G", "tensor")
@@ -56,11 +56,23 @@ _LOADINGS = {
         "S": [[0.0, 0.5], [0.5, 0.0]]},       # eps_12 = 1/2 (engineering shear gamma_12 = 1)
     3: {"K": np.eye(3).tolist(),
         "G": [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]],
-        "G2": [[0.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]],
+        # orthogonal to G and of the same norm (eps:eps = 2): the five deviatoric
+        # loadings G, G2, S23, S13, S12 are an orthogonal basis of the deviatoric strains
+        "G2": (np.diag([1.0, 1.0, -2.0]) / np.sqrt(3.0)).tolist(),
         "S23": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.5, 0.0]],
         "S13": [[0.0, 0.0, 0.5], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]],
         "S12": [[0.0, 0.5, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0]]},
 }
+# d -> the deviatoric loadings whose Eq. 19 moduli are averaged into G: the paper's one pure
+# shear in 2D; in 3D an orthogonal basis of the five deviatoric strains, whose average is the
+# G of the isotropic projection (the trace of C over the deviatoric subspace needs one
+# diagonal term per basis strain, hence one solve each: docs/three_d.md)
+_SHEAR = {2: ("G",), 3: ("G", "G2", "S23", "S13", "S12")}
+# d -> <sum_k (n x t_k)(n x t_k)^T> over contact orientations, on a rotation component: the
+# rotational stiffness factor of the averaged element (Eq. 22). In 2D the one rotation axis is
+# normal to the plane, n x t = e_3 for every contact: 1; in 3D sum_k (n x t_k)(n x t_k)^T =
+# I - n n^T, whose orientation average is (1 - 1/3) I.
+_TURN_AVERAGE = {2: 1.0, 3: 2.0 / 3.0}
 _PEBBLE_GAME = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
 _UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
 
@@ -131,13 +143,22 @@ class Dimension:
         """Loading name -> displacement gradient alpha (d x d)."""
         return {name: np.array(alpha) for name, alpha in _LOADINGS[self.d].items()}
 
+    @property
+    def shear_loadings(self) -> tuple[str, ...]:
+        """The deviatoric loadings whose Eq. 19 shear moduli average into G: the paper's
+        pure shear in 2D, the five orthogonal deviatoric strains in 3D (module docstring)."""
+        return _SHEAR[self.d]
+
     def loadings_for(self, quantities) -> tuple[str, ...]:
         """The loadings to solve for the requested quantities: ``K`` alone needs one
-        right-hand side, ``G`` one, both two, ``tensor`` all d (d + 1) / 2."""
+        right-hand side; ``G`` the shear loadings (one in 2D, the paper's; five in 3D, for
+        the isotropic G); ``tensor`` all d (d + 1) / 2."""
         quantities = set(quantities)
         if "tensor" in quantities:
             return tuple(_LOADINGS[self.d])
-        return tuple(name for name in ("K", "G") if name in quantities)
+        wanted = (("K",) if "K" in quantities else ()) + (
+            self.shear_loadings if "G" in quantities else ())
+        return tuple(name for name in _LOADINGS[self.d] if name in wanted)
 
     def strain(self, name: str) -> np.ndarray:
         """eps = sym(alpha) of a loading."""
@@ -167,19 +188,30 @@ class Dimension:
         """Eq. 19: K = tr(sigma^K) / (d tr(eps^K)) under the ``K`` loading."""
         return float(np.trace(sigma) / (self.d * np.trace(self.strain("K"))))
 
-    def shear_from_stress(self, sigma: np.ndarray) -> float:
-        """Eq. 19: G = sigma^G : eps^G / (2 eps^G : eps^G) under the ``G`` loading."""
-        eps = self.strain("G")
+    def shear_from_stress(self, sigma: np.ndarray, loading: str = "G") -> float:
+        """Eq. 19: G = sigma^L : eps^L / (2 eps^L : eps^L) under the deviatoric ``loading``."""
+        eps = self.strain(loading)
         return float(np.sum(sigma * eps) / (2.0 * np.sum(eps * eps)))
 
     def bulk_from_energy(self, energy: float) -> float:
         """Eq. 9: Pi^K = K tr(eps^K)^2 / 2."""
         return energy / (0.5 * np.trace(self.strain("K")) ** 2)
 
-    def shear_from_energy(self, energy: float) -> float:
-        """Eq. 9: Pi^G = G eps^G : eps^G."""
-        eps = self.strain("G")
+    def shear_from_energy(self, energy: float, loading: str = "G") -> float:
+        """Eq. 9: Pi^L = G eps^L : eps^L under the deviatoric ``loading``."""
+        eps = self.strain(loading)
         return energy / float(np.sum(eps * eps))
+
+    def shear_modulus(self, sigma: dict | None = None, energy: dict | None = None) -> float:
+        """G: the mean over the shear loadings of Eq. 19 (from their stresses ``sigma``) or
+        of Eq. 9 (from their energies ``energy``). In 2D the paper's G of its pure shear; in
+        3D the G of the isotropic projection <C, I - J> / 10 (the five loadings are an
+        orthogonal basis of the deviatoric strains: module docstring)."""
+        if sigma is not None:
+            values = [self.shear_from_stress(sigma[n], n) for n in self.shear_loadings]
+        else:
+            values = [self.shear_from_energy(energy[n], n) for n in self.shear_loadings]
+        return float(sum(values) / len(values))
 
     def stiffness_tensor(self, sigma: dict) -> np.ndarray:
         """The stiffness in Voigt form, sigma_v = C eps_v, from the stresses of every loading:
@@ -230,23 +262,41 @@ class Dimension:
                  * mean_l2 / (d * (d + 2)))
         return bulk, shear
 
-    # -- the element (Eqs. 12-17, 22): written for d = 2 ----------------------------------
+    # -- the element (Eqs. 12-17, 22; its 3D form derived in docs/three_d.md) ---------------
     def _element(self):
         if self.d not in SUPPORTED:
             raise NotImplementedError(f"the contact element is written for d in {SUPPORTED}")
 
+    def turn(self, normal: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+        """n x t_k per contact and tangent, as rotation components (M, d - 1, rotations):
+        a rotation w of a particle moves its contact point at arm a along t_k by
+        -a w . (n x t_k). In 2D n x t = e_3 exactly, by the choice of t: ones."""
+        if self.d == 2:
+            return np.ones((len(normal), 1, 1))
+        return np.cross(normal[:, None, :], tangent)
+
     def contact_frames(self, branch: np.ndarray):
-        """Unit normal n = l/|l|, tangent t (2D: (-n_2, n_1)) and length |l| of each branch."""
+        """Unit normal n = l/|l|, tangents t_k (M, d - 1, d) and length |l| of each branch.
+
+        2D: t = (-n_2, n_1), so that n x t = e_3. 3D: t_1 = n x e / |n x e| with e the axis
+        of the smallest |n_i| (never parallel to n), t_2 = n x t_1: (n, t_1, t_2) is a
+        right-handed orthonormal frame. The springs are isotropic in the tangent plane, so
+        the element does not depend on this choice of t_1 (docs/three_d.md)."""
         self._element()
         length = np.linalg.norm(branch, axis=1)
         normal = branch / length[:, None]
-        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
-        return normal, tangent, length
+        if self.d == 2:
+            return normal, np.column_stack([-normal[:, 1], normal[:, 0]])[:, None, :], length
+        axis = np.zeros_like(normal)
+        axis[np.arange(len(normal)), np.argmin(np.abs(normal), axis=1)] = 1.0
+        first = np.cross(normal, axis)
+        first /= np.linalg.norm(first, axis=1)[:, None]
+        return normal, np.stack([first, np.cross(normal, first)], axis=1), length
 
     def frame(self, normal, tangent) -> np.ndarray:
-        """The contact frame as rows [n; t...] per contact, shape (M, d, d)."""
+        """The contact frame as rows [n; t_1...] per contact, shape (M, d, d)."""
         self._element()
-        return np.stack([normal, tangent], axis=1)
+        return np.concatenate([normal[:, None, :], tangent], axis=1)
 
     def springs(self, kn: float, kt: float, rotations: bool) -> np.ndarray:
         """diag(k_n, k_t...) of Eq. 4 in contact coordinates (only k_n without rotations)."""
@@ -255,32 +305,51 @@ class Dimension:
     def kinematic_matrix(self, normal, tangent, arm, rotations: bool = True) -> np.ndarray:
         """B of Delta_local = B W (Eqs. 12-14): shape (M, rows, 2 dofs_per_node).
 
-        In 2D, with W = [u^p, w^p, u^q, w^q], the rows are
-        [-n, 0, n, 0] (normal) and [-t, -a^p, t, -a^q] (tangential); without rotations
-        only B = [-n, n]."""
+        The relative displacement of q's contact point with respect to p's is
+        Delta = u^q - u^p - (a^p w^p + a^q w^q) x n, so with W = [u^p, w^p, u^q, w^q] the
+        rows are [-n, 0, n, 0] (normal) and, for every tangent t_k,
+        [-t_k, -a^p (n x t_k), t_k, -a^q (n x t_k)] (t_k . (w x n) = w . (n x t_k)). In 2D
+        n x t = e_3 and the tangential row is the paper's [-t, -a^p, t, -a^q]. Without
+        rotations only B = [-n, n]."""
         self._element()
         m, d = len(normal), self.d
         width = self.dofs_per_node(rotations)
         b = np.zeros((m, self.constraints_per_contact(rotations), 2 * width))
         b[:, 0, 0:d], b[:, 0, width:width + d] = -normal, normal
         if rotations:
-            b[:, 1, 0:d], b[:, 1, width:width + d] = -tangent, tangent
-            b[:, 1, d], b[:, 1, width + d] = -arm[:, 0], -arm[:, 1]
+            turn = self.turn(normal, tangent)
+            rot = self.rotation
+            b[:, 1:, 0:d], b[:, 1:, width:width + d] = -tangent, tangent
+            b[:, 1:, rot] = -arm[:, 0, None, None] * turn
+            b[:, 1:, width + rot.start:width + rot.stop] = -arm[:, 1, None, None] * turn
         return b
 
     def to_cartesian(self, local: np.ndarray, normal, tangent) -> np.ndarray:
-        """Cartesian vectors of contact-frame components (M, rows): Delta_n n + Delta_t t."""
+        """Cartesian vectors of contact-frame components (M, rows): Delta_n n + sum_k
+        Delta_tk t_k."""
         self._element()
         out = local[:, :1] * normal
         if local.shape[1] > 1:
-            out = out + local[:, 1:] * tangent
+            out = out + np.einsum("mk,mki->mi", local[:, 1:], tangent)
         return out
 
+    def tangential_components(self, ft: np.ndarray, tangent) -> np.ndarray:
+        """A packing's tangential forces as frame components (M, d - 1): the file holds
+        ``ft`` (M,) along t in 2D and (M, d) Cartesian vectors in 3D (granfem.packing.io)."""
+        ft = np.asarray(ft, dtype=float)
+        if ft.ndim == 1:
+            return ft[:, None]
+        return np.einsum("mki,mi->mk", tangent, ft)
+
     def spin(self, alpha) -> np.ndarray:
-        """The mean field's rotation Omega-bar (Eq. 10): in 2D (alpha_21 - alpha_12) / 2."""
+        """The mean field's rotation Omega-bar (Eq. 10), the axial vector of the skew part
+        of alpha: (alpha_21 - alpha_12) / 2 in 2D; in 3D ((alpha_32 - alpha_23),
+        (alpha_13 - alpha_31), (alpha_21 - alpha_12)) / 2."""
         self._element()
-        alpha = np.asarray(alpha, dtype=float)
-        return np.array([0.5 * (alpha[1, 0] - alpha[0, 1])])
+        a = np.asarray(alpha, dtype=float)
+        if self.d == 2:
+            return np.array([0.5 * (a[1, 0] - a[0, 1])])
+        return 0.5 * np.array([a[2, 1] - a[1, 2], a[0, 2] - a[2, 0], a[1, 0] - a[0, 1]])
 
     def affine_relative_displacement(self, alpha, branch, normal, tangent, arm,
                                      rotations: bool = True) -> np.ndarray:
@@ -288,32 +357,38 @@ class Dimension:
 
         The mean field moves particle centres by alpha X and rotates every particle by
         Omega-bar (Eq. 10). With X^q = X^p + l (wrap-around, Eq. 17) the result depends only
-        on the branch vector: Delta_n = n . (alpha l) and, in 2D,
-        Delta_t = t . (alpha l) - (a^p + a^q) Omega-bar."""
+        on the branch vector: Delta_n = n . (alpha l) and
+        Delta_tk = t_k . (alpha l) - (a^p + a^q) Omega-bar . (n x t_k)."""
         self._element()
         alpha = np.asarray(alpha, dtype=float)
         al = branch @ alpha.T
         dn = np.einsum("mi,mi->m", normal, al)
         if not rotations:
             return dn[:, None]
-        dt = np.einsum("mi,mi->m", tangent, al) - arm.sum(axis=1) * self.spin(alpha)[0]
+        turn = self.turn(normal, tangent)
+        dt = (np.einsum("mki,mi->mk", tangent, al)
+              - arm.sum(axis=1)[:, None] * (turn @ self.spin(alpha)))
         return np.column_stack([dn, dt])
 
     def average_kinematics(self, m: int, kn: float, kt: float, mean_radius: float,
                            rotations: bool):
         """(B-bar, S-bar) with B-bar^T S-bar B-bar = K-bar of Eq. 22 for each of ``m``
-        contacts: rows u^q - u^p (each component, stiffness (k_n + k_t)/2, the orientation
-        average E(theta) = 1/(2 pi) in 2D) and, with rotations, w^p + w^q (stiffness
-        R-bar^2 k_t)."""
+        contacts: the element of Eq. 14 with a^p = a^q = R-bar averaged over uniformly
+        distributed normals (docs/three_d.md). Rows u^q - u^p (each component, stiffness
+        (k_n + (d - 1) k_t) / d: <n n^T> = I / d) and, with rotations, w^p + w^q (each
+        rotation component, stiffness R-bar^2 k_t <sum_k (n x t_k)(n x t_k)^T>: 1 in 2D,
+        2/3 in 3D); the translation-rotation coupling averages to zero (odd in n). In 2D
+        (k_n + k_t)/2 and R-bar^2 k_t, the paper's."""
         self._element()
         d, width = self.d, self.dofs_per_node(rotations)
         b = np.zeros((m, width, 2 * width))
         for i in range(d):
             b[:, i, i], b[:, i, width + i] = -1.0, 1.0
-        springs = [0.5 * (kn + kt)] * d
+        springs = [(kn + (d - 1) * kt) / d] * d
         if rotations:
-            b[:, d, d] = b[:, d, width + d] = 1.0
-            springs.append(mean_radius**2 * kt)
+            for j in range(self.rotation.start, self.rotation.stop):
+                b[:, j, j] = b[:, j, width + j] = 1.0
+            springs += [mean_radius**2 * kt * _TURN_AVERAGE[d]] * self.n_rotations
         return b, np.array(springs)
 
     def average_element_matrix(self, kn: float, kt: float, mean_radius: float) -> np.ndarray:
@@ -336,10 +411,6 @@ def of_packing(packing) -> Dimension:
     """The packing's dimension, d = x.shape[1], if the model is written for it; otherwise a
     one-line InputError naming the file and the field."""
     d = packing.dim
-    if d == 3:
-        raise InputError(packing.source, "x", "3D not yet supported: centres of shape (N, 3) "
-                         "describe spheres, but the contact element and the loadings are "
-                         "written for disks, x of shape (N, 2)")
     if d not in SUPPORTED:
         raise InputError(packing.source, "x", f"centres of shape (N, d) with d in "
                          f"{SUPPORTED}, got d = {d}")

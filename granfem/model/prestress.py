@@ -44,17 +44,19 @@ import numpy as np
 
 def initial_forces(network, kn: float, rotations: bool) -> tuple[np.ndarray, np.ndarray, str]:
     """(fn, ft, source) for every contact of ``network``: the file's forces if it has them,
-    else fn = kn (R^p + R^q - |l|) and ft = 0; ft = 0 without rotations (kt = 0)."""
+    else fn = kn (R^p + R^q - |l|) and ft = 0; ft (M, d - 1) in frame components
+    (granfem.model.dimension.Dimension.tangential_components), 0 without rotations."""
     extra = network.packing.extra
     if "fn" in extra:
         fn = np.asarray(extra["fn"], dtype=float)[network.contact_id]
-        ft = (np.asarray(extra["ft"], dtype=float)[network.contact_id] if "ft" in extra
-              else np.zeros_like(fn))
+        ft = (network.dim.tangential_components(np.asarray(extra["ft"])[network.contact_id],
+                                                 network.tangent)
+              if "ft" in extra else np.zeros((len(fn), network.dim.d - 1)))
         source = "file"
     else:
         p, q = network.contacts.T
         fn = kn * (network.radius[p] + network.radius[q] - network.length)
-        ft = np.zeros_like(fn)
+        ft = np.zeros((len(fn), network.dim.d - 1))
         source = "kn x overlap"
     if not rotations and np.any(ft != 0):
         source += " (ft left out: kt = 0)"
@@ -103,7 +105,7 @@ class Prestress:
     initial forces."""
 
     fn: np.ndarray          # (M,) initial normal force of every contact of the network
-    ft: np.ndarray          # (M,) initial tangential force
+    ft: np.ndarray          # (M, d - 1) initial tangential force, frame components
     source: str
     rows: np.ndarray        # (M, d, 2 ends x dofs per node) geometric rows
     weights: np.ndarray     # (M, d)

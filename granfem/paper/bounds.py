@@ -45,10 +45,13 @@ def imbalance(network, normal_only: bool = False) -> float:
     """Largest resultant force of the stored forces on a modelled particle over the mean
     |fn| (the tangential part left out with ``normal_only``)."""
     fn, ft = stored_forces(network)
+    dim = network.dim
     f = -fn[:, None] * network.normal
     if not normal_only:
-        f = f + ft[:, None] * network.tangent
-    resultant = np.zeros((network.n_nodes, 2))
+        f = f + dim.to_cartesian(np.column_stack(
+            [np.zeros_like(fn), dim.tangential_components(ft, network.tangent)]),
+            network.normal, network.tangent)
+    resultant = np.zeros((network.n_nodes, dim.d))
     np.add.at(resultant, network.contacts[:, 0], f)
     np.add.at(resultant, network.contacts[:, 1], -f)
     return float(np.linalg.norm(resultant, axis=1).max() / np.mean(np.abs(fn)))
