@@ -102,7 +102,7 @@ def test_affine_relative_displacement_is_strain_times_branch():
     arm = np.column_stack([0.4 * length, 0.6 * length])
     eps = np.array([[0.3, -0.2], [-0.2, 0.7]])
     local = affine_relative_displacement(eps, branch, n, t, arm)
-    cart = local[:, :1] * n + local[:, 1:] * t
+    cart = PLANE.to_cartesian(local, n, t)
     np.testing.assert_allclose(cart, branch @ eps.T, atol=EPS)
     # a rigid rotation of the whole assembly strains nothing
     spin = np.array([[0.0, -0.1], [0.1, 0.0]])
