@@ -39,7 +39,7 @@ class Network:
     contact_id: np.ndarray  # (M,) index of each kept contact in the packing's contact list
     branch: np.ndarray     # (M, d) l = X^q - X^p, with the periodic image
     normal: np.ndarray     # (M, d)
-    tangent: np.ndarray    # (M, d - 1, d) tangents t_k (the contact frame of granfem.model.dimension)
+    tangent: np.ndarray    # (M, d - 1, d) tangents t_k (granfem.model.dimension frame)
     length: np.ndarray     # (M,)
     radius: np.ndarray     # (n_nodes,)
     position: np.ndarray   # (n_nodes, d) centres wrapped into [0, box)
