@@ -28,6 +28,7 @@ from granfem import resources
 from granfem import scene as scenes
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy, computes_exact, registry
+from granfem.model.dimension import of_packing
 from granfem.model.network import network_of
 from granfem.output import folder, manifest
 from granfem.output.manifest import atomic_write
@@ -96,10 +97,11 @@ def packing_warnings(packing) -> list[str]:
     if ratio > RADIUS_RATIO_WARN:
         out.append(f"{packing.source}: radius ratio r_max/r_min = {ratio:.3g} (> "
                    f"{RADIUS_RATIO_WARN:g}): patch matrices may be ill-conditioned")
-    eta = float(np.pi * np.sum(packing.r**2) / np.prod(packing.box))
+    dim = of_packing(packing)
+    eta = float(np.sum(dim.ball_measure(packing.r)) / np.prod(packing.box))
     if eta > 1.0:
-        out.append(f"{packing.source}: packing fraction {eta:.4g} > 1: the disks overlap "
-                   f"more than a packing can")
+        out.append(f"{packing.source}: packing fraction {eta:.4g} > 1: the {dim.particles} "
+                   f"overlap more than a packing can")
     return out
 
 

@@ -75,6 +75,7 @@ _SHEAR = {2: ("G",), 3: ("G", "G2", "S23", "S13", "S12")}
 _TURN_AVERAGE = {2: 1.0, 3: 2.0 / 3.0}
 _PEBBLE_GAME = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
 _UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
+_PARTICLES = {2: "disks", 3: "spheres"}
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,11 @@ class Dimension:
     def constraints_per_contact(self, rotations: bool) -> int:
         """Rows of B per contact: the normal, and the d - 1 tangential directions if k_t > 0."""
         return 1 + (self.d - 1 if rotations else 0)
+
+    @property
+    def particles(self) -> str:
+        """What the particles are called: disks in 2D, spheres in 3D."""
+        return _PARTICLES[self.d]
 
     def ball_measure(self, radius) -> np.ndarray:
         """Area of a disk (d = 2) or volume of a sphere (d = 3) of each radius."""
