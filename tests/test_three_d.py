@@ -67,6 +67,17 @@ def test_cubic_crystals_have_closed_form_moduli(crystal, kt):
     assert max(solution.residual_force.values()) < 1e-12
 
 
+@pytest.mark.parametrize("n", [3, 4])
+def test_simple_cubic_central_springs_count_line_modes(n):
+    """k_t = 0 on the simple cubic lattice: u_i is free along every line of spheres in
+    direction i, 3 n^2 modes less the 3 pinned translations (docs/three_d.md); Maxwell's
+    count sees none (as many constraints as DOFs)."""
+    network = build_network(simple_cubic_lattice(n, n, n), filtering=False)
+    _, _, solution = exact_response(network, 0.0)
+    assert solution.floppy_modes == 3 * n * n - 3
+    assert network.maxwell_floppy_modes(rotations=False) == 0
+
+
 def dense_reference(network, kt):
     """Independent route: Eq. 3 in 3D written out by hand, Delta = u^q - u^p -
     (R^p w^p + R^q w^q) x n, springs kn n n^T + kt (I - n n^T), assembled densely and solved
