@@ -218,3 +218,87 @@ def test_one_rank_equals_two_ranks():
         moduli.append(evaluate(system, predict(system, 2, loadings=loadings).fields))
     np.testing.assert_allclose([moduli[0].stress_based.K, moduli[0].energy_based.G],
                                [moduli[1].stress_based.K, moduli[1].energy_based.G], rtol=RTOL)
+
+
+def prestressed_fcc(seed=0):
+    """A perturbed FCC network with made-up normal initial forces (fn > 0 up to 2e-2 kn)."""
+    base = perturbed_cubic_lattice("face-centred cubic", 2, seed=seed, keep_fraction=0.85)
+    fn = np.random.default_rng(seed).uniform(0.0, 0.02, base.n_contacts)
+    return dataclasses.replace(base, extra={"fn": fn}).validate()
+
+
+def contact_energy(network, kt, alpha, points):
+    """E = sum_c kn/2 (rest - |l|)^2 + kt/2 |xi|^2, xi = |l0| (n - n0) - (a^p th^p + a^q th^q)
+    x n0 (ft = 0: xi vanishes at the initial state, so how it would turn does not enter), at
+    each row of ``points`` (k, 6N + 1): fluctuations u (N, 3), theta (N, 3), then the strain
+    s of the loading alpha (centres by s alpha X, particles turned by s Omega-bar(alpha))."""
+    p, q = network.contacts.T
+    l0, n = network.branch, network.n_nodes
+    rest = np.linalg.norm(l0, axis=1) + network.packing.extra["fn"][network.contact_id]
+    strain = points[:, -1, None, None]
+    u = points[:, :3 * n].reshape(-1, n, 3)
+    theta = points[:, 3 * n:-1].reshape(-1, n, 3)
+    l = l0 + strain * (l0 @ alpha.T) + u[:, q] - u[:, p]
+    r = np.linalg.norm(l, axis=-1)
+    energy = 0.5 * np.sum((rest - r) ** 2, axis=-1)
+    if kt > 0:
+        arm = network.arms("radius")
+        n0 = l0 / np.linalg.norm(l0, axis=1)[:, None]
+        turn = theta + strain * network.dim.spin(alpha)
+        xi = (np.linalg.norm(l0, axis=1)[:, None] * (l / r[..., None] - n0)
+              - np.cross(arm[:, :1] * turn[:, p] + arm[:, 1:] * turn[:, q], n0))
+        energy = energy + 0.5 * kt * np.sum(xi**2, axis=(-1, -2))
+    return energy
+
+
+def relaxed_energy(network, kt, alpha, h=1e-4):
+    """Pi at unit strain of ``alpha`` with the fluctuations relaxed: d^2 E*/ds^2 / (2 V) from
+    a central finite-difference Hessian of E (error O(h^2)), relaxed by least squares."""
+    size = 6 * network.n_nodes + 1
+    step = np.eye(size) * h
+    f0 = contact_energy(network, kt, alpha, np.zeros((1, size)))[0]
+    hess = np.diag((contact_energy(network, kt, alpha, step)
+                    + contact_energy(network, kt, alpha, -step) - 2 * f0) / h**2)
+    i, j = np.tril_indices(size, -1)
+    for chunk in np.array_split(np.arange(len(i)), max(1, len(i) // 1000)):
+        si, sj = step[i[chunk]], step[j[chunk]]
+        hess[i[chunk], j[chunk]] = hess[j[chunk], i[chunk]] = sum(
+            sign * contact_energy(network, kt, alpha, a + b) for sign, a, b in
+            ((1, si, sj), (-1, si, -sj), (-1, -si, sj), (1, -si, -sj))) / (4 * h**2)
+    hzz, hzs = hess[:-1, :-1], hess[:-1, -1]
+    return 0.5 * (hess[-1, -1] - hzs @ np.linalg.lstsq(hzz, hzs, rcond=1e-12)[0]) / network.area
+
+
+@pytest.mark.parametrize("kt", [0.0, 0.3])
+def test_prestress_3d_is_the_relaxed_second_derivative(kt):
+    """contact.prestress in 3D with normal initial forces: each loading's energy density
+    (Eq. 5) of the exact field is the second derivative of the contact energy with the
+    fluctuations relaxed (h = 1e-4: O(1e-7) relative), for K and a shear loading; and the
+    prestress changes them."""
+    if MPI.COMM_WORLD.Get_size() > 1:
+        pytest.skip("the finite-difference Hessian is a serial reference")
+    network = build_network(prestressed_fcc(), filtering=False)
+    loadings = ("K", "S13")
+    energies = {}
+    for prestress in (True, False):
+        system = GlobalSystem(network, ContactLaw(1.0, kt, prestress=prestress), MPI.COMM_SELF)
+        energies[prestress] = evaluate(system, solve_global(system, loadings=loadings).fields
+                                       ).energy
+        system.destroy()
+    for name in loadings:
+        reference = relaxed_energy(network, kt, network.dim.loadings[name])
+        np.testing.assert_allclose(energies[True][name], reference, rtol=2e-6, err_msg=name)
+        assert abs(energies[False][name] - reference) > 1e-3 * reference
+
+
+def test_prestress_3d_refuses_tangential_initial_forces():
+    from granfem.errors import InputError
+
+    base = prestressed_fcc()
+    ft = np.tile([[1e-3, 0.0, 0.0]], (base.n_contacts, 1))
+    normal = base.branch() / np.linalg.norm(base.branch(), axis=1)[:, None]
+    ft -= np.sum(ft * normal, axis=1)[:, None] * normal  # tangential
+    packing = dataclasses.replace(base, extra={"fn": base.extra["fn"], "ft": ft})
+    with pytest.raises(InputError, match="ft.*3D"):
+        Assembly(build_network(packing, filtering=False), ContactLaw(1.0, 0.3, prestress=True),
+                 MPI.COMM_SELF)

@@ -73,7 +73,11 @@ _SHEAR = {2: ("G",), 3: ("G", "G2", "S23", "S13", "S12")}
 # normal to the plane, n x t = e_3 for every contact: 1; in 3D sum_k (n x t_k)(n x t_k)^T =
 # I - n n^T, whose orientation average is (1 - 1/3) I.
 _TURN_AVERAGE = {2: 1.0, 3: 2.0 / 3.0}
-_PEBBLE_GAME = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
+_PEBBLE_GAME = (2,)
+# dimensions where the turning of a tangential initial force is derived (docs/prestress.md:
+# in the plane a tangential force has one direction; in 3D how it turns with its contact is
+# a model choice not yet made, docs/three_d.md)
+_TANGENTIAL_PRESTRESS = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
 _UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
 _PARTICLES = {2: "disks", 3: "spheres"}
 
@@ -124,6 +128,11 @@ class Dimension:
         rigidity: in the plane for bars (Laman, Ross) and pinned bodies (Tay); in 3D bar
         frameworks have no such count."""
         return self.d in _PEBBLE_GAME
+
+    @property
+    def tangential_prestress(self) -> bool:
+        """Whether contact.prestress can carry tangential initial forces (module table)."""
+        return self.d in _TANGENTIAL_PRESTRESS
 
     def constraints_per_contact(self, rotations: bool) -> int:
         """Rows of B per contact: the normal, and the d - 1 tangential directions if k_t > 0."""

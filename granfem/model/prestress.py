@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from granfem.errors import InputError
+
 
 def initial_forces(network, kn: float, rotations: bool) -> tuple[np.ndarray, np.ndarray, str]:
     """(fn, ft, source) for every contact of ``network``: the file's forces if it has them,
@@ -61,6 +63,11 @@ def initial_forces(network, kn: float, rotations: bool) -> tuple[np.ndarray, np.
     if not rotations and np.any(ft != 0):
         source += " (ft left out: kt = 0)"
         ft = np.zeros_like(ft)
+    if not network.dim.tangential_prestress and np.any(ft != 0):
+        raise InputError(network.packing.source, "ft", "tangential initial forces of zero "
+                         "with contact.prestress and kt > 0 in 3D: how a tangential force "
+                         "turns with its contact is a model choice not yet made "
+                         "(docs/three_d.md); use kt = 0 or contact.prestress = false")
     return fn, ft, source
 
 
