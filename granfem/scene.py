@@ -58,8 +58,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "methods": Key("list[str]", ["global", "mean_field", "mean_field_exact"],
                        "what to compute (the registered methods)"),
         "quantities": Key("list[str]", ["K", "G"], "what to compute: K (bulk modulus, one "
-                          "loading), G (shear modulus, one loading), both, or tensor (the full "
-                          "stiffness tensor and its anisotropy: three loadings)",
+                          "loading), G (shear modulus: the paper's one pure shear in 2D, five "
+                          "deviatoric loadings in 3D for the isotropic G), both, or tensor "
+                          "(the full stiffness tensor and its anisotropy: 3 loadings in 2D, "
+                          "6 in 3D; docs/three_d.md)",
                           choices=QUANTITIES),
         "compare_exact": Key("bool", False, "also run the global solve when it is not among "
                              "the methods, to compare the predictions with the exact field "
