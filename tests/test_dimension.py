@@ -144,4 +144,9 @@ def test_young_and_poisson_are_eq_20_in_2d_and_isotropic_elasticity_in_3d():
         assert space.nu == pytest.approx((3 * bulk - 2 * shear) / (2 * (3 * bulk + shear)),
                                          rel=EPS)
         assert space.Y == pytest.approx(9 * bulk * shear / (3 * bulk + shear), rel=EPS)
+        for m in (plane, space):  # the sub-assembly's flag: nu of K, G >= 0 lies in the range
+            low, high = m.dim.poisson_range
+            assert low <= m.nu <= high
+    assert dimension(2).poisson_range == (-1.0, 1.0) and dimension(3).poisson_range == (-1.0, 0.5)
+    assert Moduli(1.0, 1e-300, dimension(3)).nu == pytest.approx(0.5)
     assert Moduli(1.0, None, dimension(2)).nu is None and Moduli(1.0, 2.0).Y is None

@@ -33,8 +33,10 @@ def prediction_flags(m, reference) -> list[str]:
             flags.append(f"negative {name}")
         elif ref > 0 and value > OUTLIER_FACTOR * ref:
             flags.append(f"{name} above {OUTLIER_FACTOR:g}x the uniform-strain value")
-    if m.nu is not None and np.isfinite(m.nu) and not -1.0 <= m.nu <= 1.0:
-        flags.append(f"nu = {m.nu:.3g} outside [-1, 1]")
+    if m.nu is not None and np.isfinite(m.nu):
+        low, high = m.dim.poisson_range
+        if not low <= m.nu <= high:
+            flags.append(f"nu = {m.nu:.3g} outside [{low:g}, {high:g}]")
     return flags
 
 

@@ -262,6 +262,12 @@ class Dimension:
         below = (d - 1) * d * bulk + 2.0 * shear
         return (d * bulk - 2.0 * shear) / below if below != 0 else float("nan")
 
+    @property
+    def poisson_range(self) -> tuple[float, float]:
+        """The nu of K >= 0, G >= 0: from -1 (K = 0) to 1 / (d - 1) (G = 0); [-1, 1] in 2D,
+        [-1, 1/2] in 3D."""
+        return -1.0, 1.0 / (self.d - 1)
+
     def young_modulus(self, bulk: float, shear: float) -> float:
         """Y = 2 G (1 + nu) = 2 d^2 K G / ((d - 1) d K + 2 G): Eq. 20's 4KG/(K + G) in 2D."""
         d = self.d
