@@ -67,14 +67,16 @@ does not carry over either (Dimension.pebble_game). There the count is the numer
 of the kinematic (compatibility) matrix B itself, the element's rows of every contact
 (Dimension.kinematic_matrix) with the network's real geometry, so it needs no genericity
 assumption: floppy_modes = dofs - d - rank(B), the d periodic translations being the
-trivial null space (a rotation is not periodic). The rank is read off the spectrum of the
-Gram matrix (B^T B or B B^T, the smaller; columns scaled to unit norm, which leaves the
-rank unchanged and puts translations and rotations in one unit): an eigenvalue below
-ZERO_EIGENVALUE of the largest (a singular value below 1e-5 of the largest) is a zero,
-and the result carries the largest zero and the smallest non-zero singular value so that
-a caller can see the gap. A dense symmetric eigensolve costs O(n^3) time and n^2 doubles
-(n the smaller side): it runs up to RANK_DOFS_LIMIT DOFs (2,000 spheres with rotations,
-4,000 without; docs/filtering_3d.md has the measured times) and refuses beyond.
+trivial null space (a rotation is not periodic). The rank is that of the singular values
+of B (dense, columns scaled to unit norm, which leaves the rank unchanged and puts
+translations and rotations in one unit): a singular value below ZERO_SINGULAR_VALUE of the
+largest is a zero (round-off leaves them near 1e-15; near-mechanisms of the test networks
+sit at 1e-5 and above), and the result carries the largest zero and the smallest non-zero
+one so that a caller sees the gap. (The Gram matrix B^T B would be 3x cheaper, but squares
+them: its floor, 1e-8 in singular values, then hides genuine near-mechanisms, measured at
+9e-6 on a diluted FCC network.) A dense SVD costs O(m n min(m, n)) time and m n doubles:
+it runs up to RANK_DOFS_LIMIT on the smaller side (1,000 spheres with rotations, 2,000
+without; docs/filtering_3d.md has the measured times) and refuses beyond.
 """
 
 from __future__ import annotations
@@ -448,10 +450,12 @@ def floppy_modes_exact(network, rotations: bool) -> int | None:
     model in a process: count(network, rotations).floppy_modes where a pebble game decides
     the dimension (50,000 disks: 0.1-14 s for bars, 11-23 s for bodies on the shipped
     packings, one core), else rank_count(network, rotations).floppy_modes up to
-    RANK_DOFS_LIMIT DOFs, and None (not counted) beyond."""
+    RANK_DOFS_LIMIT (DOFs or constraints, the fewer), and None (not counted) beyond."""
     dim = network.dim
     game = dim.pebble_game
-    if not game and dim.dofs_per_node(rotations) * network.n_nodes > RANK_DOFS_LIMIT:
+    if not game and min(dim.dofs_per_node(rotations) * network.n_nodes,
+                        dim.constraints_per_contact(rotations) * network.n_contacts
+                        ) > RANK_DOFS_LIMIT:
         return None
     parts = [np.ascontiguousarray(network.contacts), periodic_gains(network)]
     if not game:  # the rank depends on the geometry too
@@ -464,9 +468,9 @@ def floppy_modes_exact(network, rotations: bool) -> int | None:
 
 
 # -- the numerical rank of the kinematic matrix (any d, small N) ----------------------------
-RANK_DOFS_LIMIT = 12_000   # the largest DOF count rank_count takes: a 12,000^2 Gram matrix
-                           # is 1.15 GB; time measured in docs/filtering_3d.md
-ZERO_EIGENVALUE = 1e-10    # Gram eigenvalue / the largest counted as zero (sigma < 1e-5)
+RANK_DOFS_LIMIT = 6_000      # the largest smaller side of B that rank_count takes (dense:
+                             # m n doubles, 0.9 GB for 18,000 x 6,000; docs/filtering_3d.md)
+ZERO_SINGULAR_VALUE = 1e-10  # singular value / the largest counted as zero
 
 
 @dataclass(frozen=True)
@@ -510,7 +514,8 @@ def numerical_count(n_nodes: int, contacts, b, dim, held=None,
     contacts ``contacts`` with the element rows ``b`` (Dimension.kinematic_matrix) in the
     dimension ``dim``. ``held``: a bool mask of nodes held fixed (their DOFs removed; the
     count is then that of the others' mechanisms whatever the held ones do, and no motion
-    is trivial). A matrix of more than ``limit`` free DOFs is refused (ValueError)."""
+    is trivial). A matrix whose smaller side (free DOFs or their constraints) exceeds
+    ``limit`` is refused (ValueError)."""
     c = compatibility_matrix(n_nodes, contacts, b)
     c.eliminate_zeros()
     width = c.shape[1] // max(n_nodes, 1)
@@ -525,12 +530,16 @@ def numerical_count(n_nodes: int, contacts, b, dim, held=None,
     trivial = dim.translations if held is None or not np.any(held) else 0
     norm = np.sqrt(np.asarray(c.multiply(c).sum(axis=0))).ravel()
     c = c @ sp.diags(np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 0.0))
-    gram = (c.T @ c if dofs <= constraints else c @ c.T).toarray()
-    eig = (scipy.linalg.eigh(gram, eigvals_only=True, overwrite_a=True, check_finite=False)
-           if len(gram) else np.zeros(0))
-    top = eig.max() if len(eig) and eig.max() > 0 else 1.0
-    zero = eig <= ZERO_EIGENVALUE * top
-    sigma = np.sqrt(np.clip(eig, 0.0, None) / top)
+    sigma = np.zeros(0)
+    if min(dofs, constraints):
+        dense = c.toarray()
+        try:
+            sigma = scipy.linalg.svd(dense, compute_uv=False, check_finite=False)
+        except np.linalg.LinAlgError:  # gesdd did not converge: the slower, surer gesvd
+            sigma = scipy.linalg.svd(dense, compute_uv=False, lapack_driver="gesvd")
+    top = sigma.max() if len(sigma) and sigma.max() > 0 else 1.0
+    sigma = sigma / top
+    zero = sigma <= ZERO_SINGULAR_VALUE
     rank = int(np.sum(~zero))
     return RankCount(dofs=dofs, constraints=constraints, rank=rank, trivial=trivial,
                      floppy_modes=dofs - trivial - rank, self_stresses=constraints - rank,

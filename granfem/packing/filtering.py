@@ -45,6 +45,8 @@ class FilterResult:
     rattlers: int                     # particles without any contact in the file
     removed_contacts: dict = field(default_factory=dict)   # criterion -> contacts removed
     removed_particles: dict = field(default_factory=dict)  # criterion -> particles made rattlers
+    removed_by: np.ndarray | None = None  # (N,) index in CRITERIA of the pass that took a
+                                          # particle's last contact; -1 if it kept one or had none
 
     def summary(self) -> dict:
         return {"rattlers_in_file": int(self.rattlers),
@@ -73,6 +75,7 @@ def filter_contacts(n_particles: int, contacts: np.ndarray, dim: Dimension,
     rattlers = int(np.sum(deg == 0))
     removed_c = dict.fromkeys(CRITERIA, 0)
     removed_p = dict.fromkeys(CRITERIA, 0)
+    removed_by = np.full(n_particles, -1, dtype=np.int8)
 
     def drop(particles: np.ndarray, criterion: str) -> bool:
         """Remove every kept contact touching ``particles`` (bool mask over particles)."""
@@ -88,6 +91,7 @@ def filter_contacts(n_particles: int, contacts: np.ndarray, dim: Dimension,
         removed_c[criterion] += int(hit.sum())
         touched = np.unique(ends)
         removed_p[criterion] += int(np.sum(deg[touched] == 0)) if before.any() else 0
+        removed_by[touched[deg[touched] == 0]] = CRITERIA.index(criterion)
         return True
 
     while enabled:
@@ -110,7 +114,8 @@ def filter_contacts(n_particles: int, contacts: np.ndarray, dim: Dimension,
         if not changed:
             break
     return FilterResult(keep=keep, active=deg > 0, rattlers=rattlers,
-                        removed_contacts=removed_c, removed_particles=removed_p)
+                        removed_contacts=removed_c, removed_particles=removed_p,
+                        removed_by=removed_by)
 
 
 def removed_clusters(n_particles: int, contacts: np.ndarray, result: FilterResult,
