@@ -14,7 +14,7 @@ from mpi4py import MPI
 from granfem.model import rigidity
 from granfem.model.network import build_network
 from granfem.packing.io import Packing, read_packing
-from granfem.packing.lattice import perturbed_lattice
+from granfem.packing.lattice import perturbed_cubic_lattice, perturbed_lattice
 from granfem.solvers.assembly import ContactLaw
 from granfem.solvers.global_solve import solve_global
 from granfem.solvers.petsc import GlobalSystem
@@ -32,25 +32,26 @@ def dense_spectrum(system, network, kt) -> np.ndarray:
     ai, aj, av = system.matrix.getValuesCSR()
     a = sp.csr_matrix((av, aj, ai)).toarray()
     if kt > 0:
-        scale = np.ones(len(a))
-        scale[2::3] = network.radius
-        a = a * scale[:, None] * scale[None, :]
+        dim = network.dim
+        scale = np.ones((network.n_nodes, dim.dofs_per_node(True)))
+        scale[:, dim.rotation] = network.radius[:, None]
+        a = a * scale.ravel()[:, None] * scale.ravel()[None, :]
     return np.linalg.eigvalsh(a) / np.abs(a).sum(axis=1).max()
 
 
-def null_modes(eig) -> int:
-    """dim ker K - 2 of a spectrum from ``dense_spectrum``, with the gap checked."""
+def null_modes(eig, d=2) -> int:
+    """dim ker K - d of a spectrum from ``dense_spectrum``, with the gap checked."""
     null = int(np.sum(eig < NULL))
     assert np.sum(eig < GAP) == null, "no clean gap in the spectrum"
-    return null - 2
+    return null - d
 
 
 def dense_floppy_modes(network, kt, lever_arm="contact_point") -> int:
-    """dim ker K - 2 of the global matrix."""
+    """dim ker K - d of the global matrix."""
     system = GlobalSystem(network, ContactLaw(1.0, kt, lever_arm), MPI.COMM_SELF)
     eig = dense_spectrum(system, network, kt)
     system.destroy()
-    return null_modes(eig)
+    return null_modes(eig, network.dim.translations)
 
 
 def chain_packing(n: int) -> Packing:
@@ -146,3 +147,56 @@ def test_shipped_dense_packings_unfiltered(name, bars, pins):
     assert rigidity.count(network, rotations=True).floppy_modes == pins
     filtered = build_network(read_packing(ROOT / "inputs" / f"packing_{name}_N2000.h5"))
     assert rigidity.count(filtered, rotations=False).floppy_modes == 0
+
+
+# -- the numerical rank (any d): granfem.model.rigidity.rank_count ---------------------------
+@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("keep", [0.45, 0.6, 0.8])
+def test_rank_count_equals_the_pebble_game_in_2d(seed, keep):
+    """Two exact counts by independent means, integers against singular values: the rank of
+    the kinematic matrix with contact-point arms (pins) and the periodic pebble game."""
+    network = build_network(perturbed_lattice(8, 8, seed=seed, keep_fraction=keep),
+                            filtering=False)
+    for rotations in (False, True):
+        game, rank = rigidity.count(network, rotations), rigidity.rank_count(network, rotations)
+        assert rank.floppy_modes == game.floppy_modes and rank.rank == game.rank
+        assert rank.largest_zero < 1e-13 and rank.smallest_nonzero > 1e-7
+
+
+@pytest.mark.parametrize("keep, filtering", [(0.4, False), (0.4, True), (0.5, False),
+                                             (0.6, False)])
+def test_3d_counts_against_the_dense_null_space_and_mumps(keep, filtering):
+    """Diluted perturbed FCC networks (108 spheres): the rank count equals the null space of
+    the assembled global matrix (PETSc's, dense; an independent path through the element),
+    for k_t = 0 and, with both lever arms, k_t > 0; Maxwell's count is a lower bound and so
+    are MUMPS's null pivots (a threshold's estimate)."""
+    network = build_network(perturbed_cubic_lattice("face-centred cubic", 3, seed=1,
+                                                    keep_fraction=keep), filtering=filtering)
+    for kt, lever_arm in ((0.0, "radius"), (0.5, "contact_point"), (0.5, "radius")):
+        count = rigidity.rank_count(network, kt > 0, lever_arm=lever_arm)
+        system = GlobalSystem(network, ContactLaw(1.0, kt, lever_arm), MPI.COMM_SELF)
+        eig = dense_spectrum(system, network, kt)
+        # K squares the singular values: a near-mechanism at sigma ~ 2e-5 of B (one network
+        # here) sits at 3e-10 in K, so the gap is certified in B's singular values
+        assert count.largest_zero < 1e-13 and count.smallest_nonzero > 1e-7
+        assert np.sum(eig < NULL) - network.dim.translations == count.floppy_modes
+        assert network.maxwell_floppy_modes(kt > 0) <= count.floppy_modes
+        assert solve_global(system, loadings=("K",)).floppy_modes <= count.floppy_modes
+        system.destroy()
+    assert rigidity.floppy_modes_exact(network, False) == rigidity.rank_count(
+        network, False).floppy_modes
+
+
+def test_3d_count_stops_at_its_limit(monkeypatch):
+    """No pebble game in 3D (ValueError); the dense rank refuses a matrix beyond its limit
+    (ValueError naming it), and the study's column is then None (not counted)."""
+    network = build_network(perturbed_cubic_lattice("simple cubic", 3, seed=0))
+    gains = rigidity.periodic_gains(network)
+    with pytest.raises(ValueError, match="no pebble game"):
+        rigidity.pebble_game(network.n_nodes, network.contacts, gains, 3)
+    with pytest.raises(ValueError, match="RANK_DOFS_LIMIT"):
+        rigidity.rank_count(network, False, limit=50)
+    assert rigidity.floppy_modes_exact(network, True) == 0
+    monkeypatch.setattr(rigidity, "RANK_DOFS_LIMIT", 50)
+    monkeypatch.setattr(rigidity, "_COUNTS", {})
+    assert rigidity.floppy_modes_exact(network, True) is None
