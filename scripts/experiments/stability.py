@@ -26,18 +26,71 @@ ROOT = Path(__file__).resolve().parents[2]
 def near_isostatic(packing: Packing, rotations: bool, excess: float, seed: int = 0) -> Packing:
     """The packing's network cut down to ``excess`` contacts per particle above the
     isostatic count, rigid all the same: the contacts of an independent set spanning the
-    whole rank (granfem.model.rigidity, in random order) and a random share of the others.
+    whole rank (in random order) and a random share of the others.
 
+    In the plane the independent set comes from the pebble game (granfem.model.rigidity):
     ``rotations`` False: bars (kt = 0), the isostatic Γ is 4 - 4/N; True: pinned bodies
     (kt > 0), Γ = 3 - 2/N, a contact kept where one of its two constraints is independent.
-    The contacts are those of the Section 4-filtered network (rattlers stay in the file, as
-    rattlers); positions, radii and forces are the packing's."""
-    from granfem.model import rigidity
+    In 3D from the numerical rank (:func:`independent_contacts_by_rank`): Γ about 6 for
+    central forces, about 4 with rotations. The contacts are those of the Section
+    4-filtered network (rattlers stay in the file, as rattlers); positions, radii and forces
+    are the packing's."""
     from granfem.model.network import build_network
 
     network = build_network(packing)
     rng = np.random.default_rng(seed)
     order = rng.permutation(network.n_contacts)
+    if network.dim.pebble_game:
+        basis = _pebble_basis(network, order, rotations, rng)
+    else:
+        basis = independent_contacts_by_rank(network, order, rotations)
+    return _cut(packing, network, basis, excess, rng, rotations, seed)
+
+
+def independent_contacts_by_rank(network, order, rotations: bool, block: int = 64,
+                                 rtol: float = 1e-9) -> np.ndarray:
+    """Contacts (in ``order``) whose kinematic rows (granfem.model.dimension) add to the rank
+    of those taken before: first those all of whose rows are independent, then those that
+    still add one. Each contact's rows are orthogonalised (twice, for stability) against an
+    orthonormal basis of the rows taken so far, by blocks of ``block`` contacts against the
+    basis and one by one within a block; what is left of them has a new direction where a
+    singular value exceeds ``rtol`` of the largest entry of B. Dense: for networks of up to
+    some hundred particles (n DOFs x rank doubles)."""
+    from granfem.solvers.assembly import Assembly, ContactLaw
+
+    system = Assembly(network, ContactLaw(1.0, 1.0 if rotations else 0.0))
+    contacts = np.arange(network.n_contacts)
+    b, dofs = system.kinematics(contacts), system.contact_dofs(contacts)
+    k, n = b.shape[1], system.layout.n_dofs
+    tol = rtol * float(np.abs(b).max())
+    basis, rank = np.zeros((n, n)), 0
+    taken = np.zeros(network.n_contacts, dtype=bool)
+    for whole in (True, False):
+        for chunk in np.array_split(np.asarray(order), max(1, len(order) // block)):
+            chunk = chunk[~taken[chunk]]
+            rows = np.zeros((len(chunk), k, n))
+            for slot, c in enumerate(chunk):
+                rows[slot][:, dofs[c]] = b[c]
+            for _ in range(2):
+                rows -= (rows @ basis[:, :rank]) @ basis[:, :rank].T
+            start = rank  # the directions taken within this block
+            for slot, c in enumerate(chunk):
+                left = rows[slot]
+                for _ in range(2):
+                    left = left - (left @ basis[:, start:rank]) @ basis[:, start:rank].T
+                _, sigma, vt = np.linalg.svd(left, full_matrices=False)
+                fresh = sigma > tol
+                if fresh.all() if whole else fresh.any():
+                    basis[:, rank:rank + fresh.sum()] = vt[fresh].T
+                    rank += int(fresh.sum())
+                    taken[c] = True
+    return np.flatnonzero(taken)
+
+
+def _pebble_basis(network, order, rotations, rng):
+    """The plane's independent set by the periodic pebble game (granfem.model.rigidity)."""
+    from granfem.model import rigidity
+
     per, k = (2, 3) if rotations else (1, 2)
     gains = rigidity.periodic_gains(network)
 
@@ -52,7 +105,11 @@ def near_isostatic(packing: Packing, rotations: bool, excess: float, seed: int =
     whole = order[independent(order, rotations).all(axis=1)]
     rest = np.setdiff1d(order, whole)
     again = np.concatenate([whole, rng.permutation(rest)])
-    basis = again[independent(again, False).any(axis=1)]
+    return again[independent(again, False).any(axis=1)]
+
+
+def _cut(packing, network, basis, excess, rng, rotations, seed) -> Packing:
+    """The network's ``basis`` contacts and ``excess`` per particle of the others."""
     others = np.setdiff1d(np.arange(network.n_contacts), basis)
     wanted = int(round(excess * network.n_nodes / 2))
     extra = rng.choice(others, size=min(max(wanted, 0), len(others)), replace=False)
