@@ -35,9 +35,12 @@ from granfem.generator.fire import (
     fire_update,
     fire_velocities,
 )
+from granfem.model.dimension import PLANE
 from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import _wrap, _wrap_one, drift, neighbour_pairs
 from granfem.solvers.threads import numba_threads
+
+D = PLANE  # the engine is written for disks: the axes of every (n, D) array and axis loop
 
 
 class Damping(IntEnum):
@@ -74,7 +77,7 @@ class Stop(IntEnum):
 def _servo_rate(servo_mode, sig, p_target, servo_gain, edot_max, edot):
     """The box strain rate of this step (in place in ``edot``)."""
     if servo_mode == Servo.PRESSURE:
-        for a in range(2):
+        for a in range(D):
             e = (p_target + sig[a, a]) / p_target  # > 0: too little pressure, compress
             rate = -servo_gain * e
             if rate > edot_max:
@@ -83,8 +86,8 @@ def _servo_rate(servo_mode, sig, p_target, servo_gain, edot_max, edot):
                 rate = -edot_max
             edot[a] = rate
     elif servo_mode == Servo.NONE:
-        edot[0] = 0.0
-        edot[1] = 0.0
+        for a in range(D):
+            edot[a] = 0.0
 
 
 @njit(cache=True)
@@ -92,7 +95,9 @@ def _move(x, v, disp, box, edot, dt):
     """Drift the positions by v dt (then rescale the box and map them affinely when it
     deforms); returns the largest squared displacement since the last rebuild."""
     n = x.shape[0]
-    scale_box = edot[0] != 0.0 or edot[1] != 0.0
+    scale_box = False
+    for a in range(D):
+        scale_box = scale_box or edot[a] != 0.0
     dmax = 0.0
     for i in range(n):
         d = drift(x, v, disp, i, dt)
@@ -101,7 +106,7 @@ def _move(x, v, disp, box, edot, dt):
         if not scale_box:
             _wrap_one(x, i, box)
     if scale_box:
-        for a in range(2):
+        for a in range(D):
             s = 1.0 + edot[a] * dt
             box[a] *= s
             for i in range(n):
@@ -115,7 +120,7 @@ def _move(x, v, disp, box, edot, dt):
 def _kick_local(v, w, m, inertia, F, T, alpha, dt):
     """Velocities under Cundall's local damping (F - alpha |F| sign(v) per degree of freedom)."""
     for i in range(v.shape[0]):
-        for a in range(2):
+        for a in range(D):
             f = F[i, a]
             if v[i, a] > 0.0:
                 f -= alpha * abs(F[i, a])
@@ -177,7 +182,7 @@ def _static(F, T, fn_out, r_mean, sig, servo_mode, p_target, stop_ratio, stop_p_
     ratio, tratio = section4_residual(parts[0], parts[1], parts[2], parts[3], r_mean)
     ok = ratio <= stop_ratio and tratio <= stop_ratio
     if ok and servo_mode == Servo.PRESSURE:
-        for a in range(2):
+        for a in range(D):
             if abs(-sig[a, a] - p_target) > stop_p_tol * p_target:
                 ok = False
     return ok
@@ -255,7 +260,7 @@ class DEM:
         n = len(self.r)
         self.m = density * np.pi * self.r ** 2
         self.inertia = 0.5 * self.m * self.r ** 2
-        self.v = np.zeros((n, 2)) if v is None else np.array(v, dtype=np.float64)
+        self.v = np.zeros((n, D)) if v is None else np.array(v, dtype=np.float64)
         self.w = np.zeros(n) if w is None else np.array(w, dtype=np.float64)
         self.kn, self.kt, self.mu = float(kn), float(kt), float(mu)
         self.zeta = float(normal_damping)
@@ -264,10 +269,10 @@ class DEM:
         self.dt = self.dt0
         self.skin = float(0.5 * self.r.mean() if skin is None else skin)
         self.rmax = float(self.r.max())
-        self.edot = np.zeros(2)
-        self.F = np.zeros((n, 2))
+        self.edot = np.zeros(D)
+        self.F = np.zeros((n, D))
         self.T = np.zeros(n)
-        self.sig = np.zeros((2, 2))
+        self.sig = np.zeros((D, D))
         self.steps = 0
         self.rebuilds = 0
         self.threads = int(threads)
@@ -292,7 +297,7 @@ class DEM:
         self.pi, self.pj, self.ut = pi, pj, ut
         self.fn = np.zeros(len(pi))
         self.ft = np.zeros(len(pi))
-        self.disp = np.zeros((n, 2))
+        self.disp = np.zeros((n, D))
         self.box_build = self.box.copy()
         self.rebuilds += 1
         self._work = self._thread_work()
@@ -307,7 +312,7 @@ class DEM:
             return (np.zeros(2, np.int64), np.zeros(2, np.int64), e3, e2, e2, e1, e2)
         numba_threads(nb)
         n = len(self.r)
-        return (blocks(len(self.pi), nb), blocks(n, nb), np.zeros((nb, n, 2)),
+        return (blocks(len(self.pi), nb), blocks(n, nb), np.zeros((nb, n, D)),
                 np.zeros((nb, n)), np.zeros((nb, 5)), np.zeros(nb), np.zeros((nb, 3)))
 
     def set_masses(self, uniform: bool, density: float = 1.0):
@@ -400,7 +405,7 @@ class DEM:
     # -- observables -----------------------------------------------------------------------
     @property
     def pressure(self) -> float:
-        return float(-(self.sig[0, 0] + self.sig[1, 1]) / 2)
+        return float(-np.trace(self.sig) / D)
 
     @property
     def stress(self) -> np.ndarray:

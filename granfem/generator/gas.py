@@ -9,6 +9,9 @@ import numpy as np
 from numba import njit
 
 from granfem.generator.params import GenerationError
+from granfem.model.dimension import PLANE
+
+D = PLANE  # a gas of disks: positions (n, D)
 
 
 def radii(n, psd="lognormal", mean_diameter=1.0, cv=0.25, seed=0, d_max=0.0):
@@ -43,7 +46,7 @@ def _rsa(r, L, seed):
     """Random sequential addition of disks (in the given order) in a periodic square L x L."""
     np.random.seed(seed)
     n = len(r)
-    x = np.zeros((n, 2))
+    x = np.zeros((n, D))
     cs = 2.0 * r.max()
     nc = max(1, int(L / cs))
     cs = L / nc

@@ -39,10 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from granfem.generator.params import GenerationError
+from granfem.model.dimension import PLANE, dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import neighbour_pairs
 
 _DEBUG = __import__("os").environ.get("GRANFEM_LAMMPS_SCREEN") == "1"
+D = PLANE  # this engine runs LAMMPS in 2d: disks, positions (n, D)
+SPACE = 3  # LAMMPS's per-atom vectors (x, v, f, omega, torque) have three components in 2d too
+NORMAL = D  # ... the last of them normal to the plane: a disk's spin and torque
 CHECK_STEPS = 200  # the smallest interval of the residual checks (a gather of all atoms)
 RELAX_DAMPING = 0.3  # viscous damping of the relaxation, in units of sqrt(kn m_mean)
 MIN_CHUNK = 20000  # the longest minimize call (each restarts FIRE)
@@ -120,39 +124,39 @@ class LammpsDEM:
     # -- state -----------------------------------------------------------------------------
     @property
     def x(self):
-        return self._gather("x", 3)[:, :2] - self._lo()
+        return self._gather("x", SPACE)[:, :D] - self._lo()
 
     @x.setter
     def x(self, value):
         value = np.mod(np.asarray(value, dtype=np.float64), self.box)
-        self._scatter("x", np.column_stack([value + self._lo(), np.zeros(self.n)]), 3)
+        self._scatter("x", np.column_stack([value + self._lo(), np.zeros(self.n)]), SPACE)
 
     @property
     def v(self):
-        return self._gather("v", 3)[:, :2]
+        return self._gather("v", SPACE)[:, :D]
 
     @v.setter
     def v(self, value):
-        self._scatter("v", np.column_stack([value, np.zeros(self.n)]), 3)
+        self._scatter("v", np.column_stack([value, np.zeros(self.n)]), SPACE)
 
     @property
     def w(self):
-        return self._gather("omega", 3)[:, 2]
+        return self._gather("omega", SPACE)[:, NORMAL]
 
     @w.setter
     def w(self, value):
-        om = np.zeros((self.n, 3))
-        om[:, 2] = value
-        self._scatter("omega", om, 3)
+        om = np.zeros((self.n, SPACE))
+        om[:, NORMAL] = value
+        self._scatter("omega", om, SPACE)
 
     def _lo(self):
         boxlo, boxhi = self.lmp.extract_box()[:2]
-        return np.array(boxlo[:2])
+        return np.array(boxlo[:D])
 
     @property
     def box(self):
         boxlo, boxhi = self.lmp.extract_box()[:2]
-        return np.array(boxhi[:2]) - np.array(boxlo[:2])
+        return np.array(boxhi[:D]) - np.array(boxlo[:D])
 
     @box.setter
     def box(self, value):
@@ -181,7 +185,7 @@ class LammpsDEM:
         self.lmp.command(f"timestep {self.dt0!r}")
 
     def at_rest(self):
-        self.v = np.zeros((self.n, 2))
+        self.v = np.zeros((self.n, D))
         self.w = np.zeros(self.n)
         self.fire = None
         self.min_chunk = CHECK_STEPS
@@ -193,7 +197,7 @@ class LammpsDEM:
 
     def packing_fraction(self) -> float:
         box = self.box
-        return float(np.pi * np.sum(self.r ** 2) / (box[0] * box[1]))
+        return float(np.sum(dimension(D).ball_measure(self.r)) / np.prod(box))
 
     def _overlaps(self, x=None):
         x = self.x if x is None else x
@@ -209,10 +213,10 @@ class LammpsDEM:
         of the current state, or found here). During a run with ``fix viscous``
         (coefficient ``damping``) LAMMPS's forces include -damping v, which is taken out:
         the residual is the contacts' alone."""
-        f = self._gather("f", 3)[:, :2]
+        f = self._gather("f", SPACE)[:, :D]
         if damping:
             f = f + damping * self.v
-        t = self._gather("torque", 3)[:, 2]
+        t = self._gather("torque", SPACE)[:, NORMAL]
         overlaps = self._overlaps() if overlaps is None else overlaps
         return residual(f, t, self.kn * overlaps, self.r.mean())
 

@@ -8,15 +8,17 @@ import math
 
 import numpy as np
 
+from granfem.model.dimension import PLANE
 from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
 
+D = PLANE  # the 2D generator's packings: forces (N, D), stress (D, D), t = (-n_2, n_1)
 SLIDING_RTOL = 1e-9  # a contact with |ft| >= (1 - SLIDING_RTOL) mu fn is sliding
 
 
 def stored_contact_forces(packing: Packing):
-    """(F (N, 2), T (N,), sigma (2, 2)): resultant forces and moments on the particles and
+    """(F (N, D), T (N,), sigma (D, D)): resultant forces and moments on the particles and
     the stress (Eq. 2) from the file's stored forces ``fn``, ``ft`` (None if absent)."""
     if "fn" not in packing.extra or "ft" not in packing.extra:
         return None
@@ -28,7 +30,7 @@ def stored_contact_forces(packing: Packing):
     f = -fn[:, None] * n + ft[:, None] * t  # on p by q
     p, q = packing.contacts.T
     N = packing.n_particles
-    F = np.zeros((N, 2))
+    F = np.zeros((N, D))
     np.add.at(F, p, f)
     np.add.at(F, q, -f)
     T = np.zeros(N)
@@ -84,7 +86,7 @@ def packing_statistics(packing: Packing) -> dict:
 
 def _force_statistics(packing: Packing, F, T, sigma) -> dict:
     fn, ft = packing.extra["fn"], packing.extra["ft"]
-    pressure = float(-(sigma[0, 0] + sigma[1, 1]) / 2)
+    pressure = float(-np.trace(sigma) / D)
     res_f, res_t = residual(F, T, fn, packing.r.mean())
     out = {
         "pressure": pressure,
