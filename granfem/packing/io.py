@@ -1,19 +1,29 @@
-"""The packing file: a periodic assembly of disks and its contacts, in HDF5 or NPZ.
+"""The packing file: a periodic assembly of disks (d = 2) or spheres (d = 3) and its
+contacts, in HDF5 or NPZ.
 
-Arrays (all required unless marked optional):
+The dimension is the number of columns of the centres, ``d = x.shape[1]``
+(:attr:`Packing.dim`); every other array follows it. Arrays (all required unless marked
+optional):
 
-=========  =========  ==========================================================
-name       shape      meaning
-=========  =========  ==========================================================
-box        (2,)       (Lx, Ly) of the periodic box, > 0
-x          (N, 2)     disk centres (any origin; wrapped into the box on use)
-r          (N,)       radii, > 0
-contacts   (M, 2)     int pairs (p, q), 0 <= p, q < N, p != q
-shift      (M, 2)     int periodic image of q, so that the branch vector is
-                      l = x[q] + shift * box - x[p]
-fn, ft     (M,)       optional: normal and tangential contact forces (DEM output)
-...                   any other optional array is kept as it is
-=========  =========  ==========================================================
+=========  ==========  ==========  =====================================================
+name       d = 2       d = 3       meaning
+=========  ==========  ==========  =====================================================
+box        (2,)        (3,)        edge lengths (Lx, Ly[, Lz]) of the periodic box, > 0
+x          (N, 2)      (N, 3)      particle centres (any origin; wrapped into the box)
+r          (N,)        (N,)        radii, > 0, diameters below every box length
+contacts   (M, 2)      (M, 2)      int pairs (p, q), 0 <= p, q < N, p != q, each once
+shift      (M, 2)      (M, 3)      int periodic image of q, so that the branch vector is
+                                   l = x[q] + shift * box - x[p]
+fn         (M,)        (M,)        optional: normal force on p by q, repulsive positive
+ft         (M,)        (M, 3)      optional: tangential part of the force on p by q: in
+                                   2D its component along t = (-n_2, n_1), in 3D the
+                                   Cartesian vector (perpendicular to n = l / |l|)
+...                                any other optional array is kept as it is
+=========  ==========  ==========  =====================================================
+
+A file of one dimension is read as it is: a 2D file holds exactly the arrays above and
+gives the same numbers as before 3D was added. Shapes that disagree (x (N, 3) beside a box
+(2,), a shift (M, 2) in 3D, ft (M,) in 3D) are an InputError naming the file and the field.
 
 HDF5 keeps the arrays as root datasets and the metadata (generation parameters,
 statistics) as root attributes; a dict or list attribute is stored as a JSON string
@@ -37,11 +47,20 @@ from granfem.errors import InputError
 
 REQUIRED = ("box", "x", "r", "contacts", "shift")
 MAX_BRANCH_OVER_RADII = 1.5  # |l| <= 1.5 (r_p + r_q): longer is not a contact
+FT_NORMAL_TOL = 1e-6  # 3D ft: |ft . n| <= this x (|fn| + |ft|), else ft is not tangential
+PARTICLE = {2: "disk", 3: "sphere"}  # what a particle is called in messages, by d
+
+
+def tangential_force_shape(m: int, d: int) -> tuple:
+    """The shape of ``ft`` for M contacts in d dimensions: one tangent direction in the
+    plane (a scalar along t, (M,)), a Cartesian vector (M, d) where there are more."""
+    return (m,) if d - 1 == 1 else (m, d)
 
 
 @dataclass
 class Packing:
-    """A periodic packing of disks with its (unfiltered) contact list."""
+    """A periodic packing of disks or spheres (d = x.shape[1]) with its (unfiltered)
+    contact list."""
 
     box: np.ndarray
     x: np.ndarray
@@ -84,7 +103,7 @@ class Packing:
                            shape_text="(M, d) with M = len(contacts), d = x.shape[1]",
                            ncols=d)
         if np.any(box <= 0):
-            raise InputError(src, "box", f"both lengths > 0, got {box.tolist()}")
+            raise InputError(src, "box", f"every length > 0, got {box.tolist()}")
         if n == 0:
             raise InputError(src, "x", "at least one particle, got an empty array")
         for name, arr in (("box", box), ("x", x), ("r", r)):
@@ -112,8 +131,10 @@ class Packing:
             arr = np.asarray(value)
             if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
                 raise InputError(src, name, "finite values")
-            if name in ("fn", "ft") and arr.shape != (m,):
-                raise InputError(src, name, f"shape (M,) = ({m},), got {arr.shape}")
+            want = tangential_force_shape(m, d) if name == "ft" else (m,)
+            if name in ("fn", "ft") and arr.shape != want:
+                text = "(M,)" if len(want) == 1 else "(M, d) with d = x.shape[1]"
+                raise InputError(src, name, f"shape {text} = {want}, got {arr.shape}")
             self.extra[name] = arr
         if m:
             length = np.linalg.norm(self.branch(), axis=1)
@@ -129,7 +150,23 @@ class Packing:
                                  f"{MAX_BRANCH_OVER_RADII} (r_p + r_q): contact {i} "
                                  f"{contacts[i].tolist()} with shift {shift[i].tolist()} has "
                                  f"|l| = {length[i]:.6g} > {MAX_BRANCH_OVER_RADII * reach[i]:.6g}")
+            ft = self.extra.get("ft")
+            if ft is not None and ft.ndim > 1:  # a vector per contact (3D)
+                _check_tangential(src, ft, self.extra.get("fn"), self.branch() / length[:, None])
         return self
+
+
+def _check_tangential(src, ft, fn, normal):
+    """A vector ft lies in the tangent plane: |ft . n| within FT_NORMAL_TOL of the force."""
+    along = np.abs(np.einsum("mi,mi->m", ft, normal))
+    scale = np.linalg.norm(ft, axis=1) + (np.abs(fn) if fn is not None else 0.0)
+    bad = np.flatnonzero(along > FT_NORMAL_TOL * scale)
+    if bad.size:
+        i = bad[0]
+        raise InputError(src, "ft", f"tangential forces perpendicular to the normal n = l / |l| "
+                         f"(|ft . n| <= {FT_NORMAL_TOL:g} (|fn| + |ft|)), but contacts "
+                         f"{_few(bad)} are not, e.g. contact {i} has ft . n = "
+                         f"{float(np.dot(ft[i], normal[i])):.6g}")
 
 
 def _float_array(src, name, value, shape, shape_text=None):
@@ -208,18 +245,19 @@ def _few(indices, shown=5) -> str:
 
 
 def _check_geometry(src, x, r, box):
-    """No disk wider than the periodic box; no two disks with the same centre."""
+    """No particle wider than the periodic box; no two particles with the same centre."""
+    name = PARTICLE.get(x.shape[1], "particle")
     wide = np.flatnonzero(2 * r > box.min())
     if wide.size:
-        raise InputError(src, "r", f"disks narrower than the box ({box.tolist()}), but disks "
-                         f"{_few(wide)} have diameters up to {2 * r[wide].max():.6g}")
+        raise InputError(src, "r", f"{name}s narrower than the box ({box.tolist()}), but "
+                         f"{name}s {_few(wide)} have diameters up to {2 * r[wide].max():.6g}")
     from scipy.spatial import cKDTree
 
     tol = 1e-9 * float(np.mean(r))
     pairs = cKDTree(np.mod(x, box), boxsize=box).query_pairs(tol, output_type="ndarray")
     if len(pairs):
-        raise InputError(src, "x", f"distinct disk centres, but {len(pairs)} pairs coincide "
-                         f"within {tol:.3g}, e.g. disks {pairs[0].tolist()} at "
+        raise InputError(src, "x", f"distinct {name} centres, but {len(pairs)} pairs coincide "
+                         f"within {tol:.3g}, e.g. {name}s {pairs[0].tolist()} at "
                          f"{x[pairs[0, 0]].tolist()}")
 
 
@@ -280,7 +318,8 @@ class Header:
                     "r": ((n,), f"(N,) with N = len(x) = {n}"),
                     "contacts": ((m, 2), "(M, 2)"),
                     "shift": ((m, d), f"(M, d) with M = len(contacts) = {m}, d = {d}"),
-                    "fn": ((m,), f"(M,) = ({m},)"), "ft": ((m,), f"(M,) = ({m},)"),
+                    "fn": ((m,), f"(M,) = ({m},)"),
+                    "ft": _ft_expected(m, d),
                     "filter_keep": ((m,), f"(M,) = ({m},)")}
         for name in ("box", "x", "r", "contacts", "shift") + OPTIONAL:
             if name not in shape:
@@ -292,6 +331,16 @@ class Header:
                     continue  # an empty (0,) array: no contacts
                 raise InputError(src, name, f"shape {text}, got {tuple(shape[name])}")
         return self
+
+
+def _ft_expected(m, d):
+    """The header's expected shape of ft and its text: (M,) in 2D, (M, d) in 3D."""
+    if d is None:  # x is malformed: its own check names it
+        return (m,), f"(M,) = ({m},)"
+    want = tangential_force_shape(m, d)
+    if len(want) == 1:
+        return want, f"(M,) = ({m},)"
+    return want, f"(M, d) = ({m}, {d}) with d = x.shape[1]"
 
 
 OPTIONAL = ("fn", "ft", "filter_keep")  # optional arrays with a meaning: read when present
