@@ -48,13 +48,19 @@ from granfem.errors import InputError
 REQUIRED = ("box", "x", "r", "contacts", "shift")
 MAX_BRANCH_OVER_RADII = 1.5  # |l| <= 1.5 (r_p + r_q): longer is not a contact
 FT_NORMAL_TOL = 1e-6  # 3D ft: |ft . n| <= this x (|fn| + |ft|), else ft is not tangential
-PARTICLE = {2: "disk", 3: "sphere"}  # what a particle is called in messages, by d
+# The dimensions the file format holds (granfem.model.dimension says which the model runs;
+# this layer sits below it): disks in the plane, spheres in space. PLANE is also the
+# dimension of a format whose columns do not say (an 'x y r' text file without a header).
+PLANE = 2
+SPACE = 3
+DIMENSIONS = (PLANE, SPACE)
+PARTICLE = {PLANE: "disk", SPACE: "sphere"}  # what a particle is called in messages
 
 
 def tangential_force_shape(m: int, d: int) -> tuple:
     """The shape of ``ft`` for M contacts in d dimensions: one tangent direction in the
-    plane (a scalar along t, (M,)), a Cartesian vector (M, d) where there are more."""
-    return (m,) if d - 1 == 1 else (m, d)
+    plane (a scalar along t, (M,)), a Cartesian vector (M, d) in space."""
+    return (m,) if d == PLANE else (m, d)
 
 
 @dataclass

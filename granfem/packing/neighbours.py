@@ -1,8 +1,12 @@
-"""Periodic neighbour search of the DEM: wrapping, nearest image, cell lists.
+"""Periodic neighbour search: pairs of particles closer than their radii and a margin.
 
-``neighbour_pairs`` lists the pairs (i < j) whose nearest-image distance is below
-r_i + r_j + a margin (the Verlet skin of :mod:`granfem.generator.dem`, or a contact tolerance of
-:mod:`granfem.packing.readers`); the numba helpers are shared with the force loop.
+- ``periodic_pairs`` (scipy's cKDTree with ``boxsize``, any dimension d = x.shape[1]): the
+  pairs (i < j) whose nearest-image distance is below r_i + r_j + a margin, sorted; the
+  contact detection of :mod:`granfem.packing.readers` (LAMMPS dumps, ``x y r`` / ``x y z r``
+  text) and the 3D minimiser (:mod:`granfem.generator.minimise`) use it.
+- ``neighbour_pairs`` (numba cell lists, the plane): the same pairs for the 2D DEM
+  (:mod:`granfem.generator.dem`, its Verlet skin as the margin); the numba helpers are shared
+  with its force loop.
 """
 
 from __future__ import annotations
@@ -96,6 +100,32 @@ def _cell_pairs(x, r, box, cutoff_extra, out_i, out_j, fill):
                         j = nxt[j]
                     i = nxt[i]
     return count
+
+
+def periodic_pairs(x, r, box, cutoff_extra):
+    """Pairs (i < j) whose nearest-image distance is below r_i + r_j + cutoff_extra, sorted
+    by (i, j), in any dimension d = x.shape[1] (x inside [0, box) or not: it is wrapped).
+
+    Returns ``(i, j, l)`` with ``l = x[j] - x[i]`` taken to its nearest image (M, d)."""
+    x = np.asarray(x, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    box = np.asarray(box, dtype=np.float64)
+    if len(r) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, x.shape[1]))
+    from scipy.spatial import cKDTree
+
+    inside = np.mod(x, box)
+    inside[inside >= box] = 0.0  # np.mod of a tiny negative coordinate can round to the box
+    reach = 2.0 * float(r.max()) + float(cutoff_extra)
+    pairs = cKDTree(inside, boxsize=box).query_pairs(reach, output_type="ndarray")
+    pi, pj = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    l = inside[pj] - inside[pi]
+    l -= box * np.rint(l / box)
+    cutoff = r[pi] + r[pj] + cutoff_extra
+    keep = np.einsum("mi,mi->m", l, l) < cutoff * cutoff
+    pi, pj, l = pi[keep], pj[keep], l[keep]
+    order = np.argsort(pi * len(r) + pj, kind="stable")
+    return pi[order], pj[order], l[order]
 
 
 def neighbour_pairs(x, r, box, cutoff_extra):

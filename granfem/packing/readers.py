@@ -1,11 +1,22 @@
-"""Read packings written by other codes: LAMMPS ``dump custom`` files and plain ``x y r`` text.
+"""Read packings written by other codes: LAMMPS/LIGGGHTS ``dump custom`` files and plain
+``x y r`` (disks) or ``x y z r`` (spheres; Yade's ``export.text``) text.
+
+One code path serves both dimensions; the dimension is read from the file, never from a flag:
+
+- a LAMMPS dump is 3D when its ``ITEM: ATOMS`` has a z column (``z``/``zu``/``zs``) whose
+  values are not all equal (LAMMPS's ``dimension 2`` writes z = 0 for every atom, and
+  LAMMPS always writes three ``BOX BOUNDS`` lines), 2D otherwise;
+- a text file is 3D when its box has three lengths (``box=(Lx, Ly, Lz)`` or a
+  ``# box Lx Ly Lz`` line) or its header names a z column (a line ``x y z r``, or Yade's
+  ``#format x_y_z_r`` first line), 2D (``x y r``) otherwise.
 
 Neither format carries contacts, so they are detected from the geometry
-(:func:`detect_contacts`): a pair (p, q) is a contact when its nearest-image gap
+(:func:`detect_contacts`, any d): a pair (p, q) is a contact when its nearest-image gap
 ``|l| - (r_p + r_q)`` is at most ``tol * (r_p + r_q) / 2`` (``tol`` relative to the mean radius
 of the pair; ``tol = 0`` keeps overlapping or exactly touching pairs only). Other codes write
-positions with finite precision, so touching disks may show a tiny gap: a small positive
-``tol`` (default 1e-6) keeps them.
+positions with finite precision, so touching particles may show a tiny gap: a small positive
+``tol`` (default 1e-6) keeps them. Yade's text export writes six significant digits (``%g``):
+give it a ``tol`` above their rounding (e.g. 1e-4).
 
 A LAMMPS ``dump local`` of contacts beside the per-atom dump gives the contacts as LAMMPS saw
 them instead (``read_lammps_dump(path, contacts=local_path)``, :func:`read_lammps_local`),
@@ -13,7 +24,7 @@ with a report of how they differ from the detected ones (:func:`compare_contacts
 
 ``read_any(path, **opts)`` dispatches on the extension: ``.h5``/``.hdf5``/``.npz`` (granfem's
 own format), ``.dump``/``.lammpstrj``/``.lammps`` (LAMMPS), ``.txt``/``.dat``/``.csv``/``.xyr``
-(plain text, which needs ``box=(Lx, Ly)`` unless the file has a ``# box Lx Ly`` line).
+(plain text, which needs ``box=(Lx, Ly[, Lz])`` unless the file has a ``# box ...`` line).
 """
 
 from __future__ import annotations
@@ -23,30 +34,39 @@ from pathlib import Path
 import numpy as np
 
 from granfem.errors import InputError
-from granfem.packing.io import Packing, read_packing
+from granfem.packing.io import (
+    DIMENSIONS,
+    PLANE,
+    SPACE,
+    Packing,
+    read_packing,
+    tangential_force_shape,
+)
 
 DEFAULT_TOL = 1e-6
+AXES = "xyz"[:SPACE]  # the coordinate axes' names, in order (the first d of them are used)
 
 
 def detect_contacts(x, r, box, tol=DEFAULT_TOL):
-    """Contacts of disks (x, r) in the periodic ``box`` from their overlap.
+    """Contacts of disks or spheres (x (N, d), r) in the periodic ``box`` (d,) from their
+    overlap.
 
-    Returns ``(contacts (M, 2) int64, shift (M, 2) int64, gap (M,))`` with p < q, the
+    Returns ``(contacts (M, 2) int64, shift (M, d) int64, gap (M,))`` with p < q, the
     branch vector ``l = x[q] + shift * box - x[p]`` (nearest image) and
     ``gap = |l| - (r_p + r_q)`` (negative: overlap). A pair is kept when
     ``gap <= tol * (r_p + r_q) / 2``. The box must exceed 2 (max diameter + tolerance) on
     each axis so that a pair touches through one image only.
     """
-    from granfem.packing.neighbours import neighbour_pairs  # numba: only for these formats
+    from granfem.packing.neighbours import periodic_pairs  # only for these formats
 
     x = np.asarray(x, dtype=np.float64)
     r = np.asarray(r, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
     if len(r) == 0:
-        return np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64), np.zeros(0)
+        return np.zeros((0, 2), np.int64), np.zeros((0, len(box)), np.int64), np.zeros(0)
     xw = np.mod(x, box)
     extra = max(tol, 0.0) * r.max() + 1e-12 * r.max()
-    pi, pj = neighbour_pairs(xw, r, box, extra)
+    pi, pj, _ = periodic_pairs(xw, r, box, extra)
     l = xw[pj] - xw[pi]
     img = -np.rint(l / box)
     l = l + img * box
@@ -72,6 +92,7 @@ def _packing_from_xyr(source, x, r, box, tol, attrs):
 
 _ALIASES = {"id": ("id",), "x": ("x", "xu", "xs"), "y": ("y", "yu", "ys"),
             "radius": ("radius", "diameter")}
+_Z_ALIASES = ("z", "zu", "zs")  # optional: a 3D dump's third coordinate
 
 
 def _text_lines(path: Path, what: str) -> list[str]:
@@ -90,9 +111,11 @@ def _text_lines(path: Path, what: str) -> list[str]:
 
 
 def _dump_frame(path: Path, frame: int, count_item: str, rows_item: str, what: str):
-    """One frame of a LAMMPS text dump: (start line, count, lo (2,), hi (2,), column names,
-    rows); ``count_item`` 'NUMBER OF ATOMS' or 'NUMBER OF ENTRIES', ``rows_item`` 'ATOMS' or
-    'ENTRIES'."""
+    """One frame of a LAMMPS text dump: (first row's line, block, lo (3,), hi (3,), column
+    names, rows, (the BOX BOUNDS line, its boundary flags)); ``count_item`` 'NUMBER OF
+    ATOMS' or 'NUMBER OF ENTRIES', ``rows_item`` 'ATOMS' or 'ENTRIES'. The x and y bounds
+    must be there; the z bounds are NaN where their line is missing or malformed (only a 3D
+    dump needs them: :func:`read_lammps_dump`)."""
     lines = _text_lines(path, what)
     frames = [i for i, s in enumerate(lines) if s.startswith("ITEM: TIMESTEP")]
     if not frames:
@@ -128,15 +151,18 @@ def _dump_frame(path: Path, frame: int, count_item: str, rows_item: str, what: s
     if len(flags) >= 2 and (flags[0] != "pp" or flags[1] != "pp"):
         raise InputError(path, f"line {start + k + 1}",
                          f"periodic x and y boundaries ('pp pp'), got {' '.join(flags[:2])}")
-    lo = np.zeros(2)
-    hi = np.zeros(2)
-    for a in range(2):
+    lo = np.full(len(AXES), np.nan)
+    hi = np.full(len(AXES), np.nan)
+    for a in range(len(AXES)):
         try:
             lo[a], hi[a] = [float(v) for v in block[k + 1 + a].split()[:2]]
         except (IndexError, ValueError):
+            if a >= PLANE:  # z: needed by a 3D dump only, which checks it
+                continue
             raise InputError(path, f"line {start + k + 2 + a}",
                              "two numbers 'lo hi' of the box bounds") from None
-    if np.any(hi - lo <= 0):
+    bounds_line = start + k + 1
+    if np.any(hi[:PLANE] - lo[:PLANE] <= 0):
         raise InputError(path, f"line {start + k + 2}", f"box bounds with hi > lo, got {lo}, {hi}")
     k = find(f"ITEM: {rows_item}")
     cols = block[k].split()[2:]
@@ -150,7 +176,7 @@ def _dump_frame(path: Path, frame: int, count_item: str, rows_item: str, what: s
         raise InputError(path, f"line {start + k + 2 + n + after[0]}",
                          f"{n} rows as 'ITEM: {count_item}' announces, found {n + more} "
                          f"({more} more)")
-    return start + k + 2, block, lo, hi, cols, rows
+    return start + k + 2, block, lo, hi, cols, rows, (bounds_line, flags)
 
 
 def _table(path, first_line, cols, rows, use):
@@ -171,19 +197,21 @@ def _table(path, first_line, cols, rows, use):
 
 def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1, contacts=None, contact_columns=None
                      ) -> Packing:
-    """Read one frame (default: the last) of a LAMMPS ``dump custom`` file.
+    """Read one frame (default: the last) of a LAMMPS (or LIGGGHTS) ``dump custom`` file.
 
-    Needs the columns ``id``, ``x``/``xu``/``xs``, ``y``/``yu``/``ys`` and ``radius`` (or
-    ``diameter``), in any order; the periodic box comes from ``ITEM: BOX BOUNDS`` (the x and
-    y lines; the box must be periodic, ``pp``, in x and y when the flags are given).
+    Needs the columns ``id``, ``x``/``xu``/``xs``, ``y``/``yu``/``ys``, for spheres
+    ``z``/``zu``/``zs``, and ``radius`` (or ``diameter``), in any order (others, such as
+    ``type``, ``vx`` or LIGGGHTS's ``omegax``, are ignored). The dump is 3D when it has a z
+    column whose values are not all equal (LAMMPS's ``dimension 2`` writes z = 0), else 2D
+    (the module docstring). The periodic box comes from ``ITEM: BOX BOUNDS`` (its first d
+    lines; the box must be periodic, ``pp``, on those d axes when the flags are given).
     Particles are sorted by id. Contacts are detected from the overlap, or, with
     ``contacts`` (a ``dump local`` file of the same timestep), taken as LAMMPS saw them
     (:func:`read_lammps_local`).
     """
     path = Path(path)
-    first, block, lo, hi, cols, rows = _dump_frame(path, frame, "NUMBER OF ATOMS", "ATOMS",
-                                                   "LAMMPS dump file")
-    box = hi - lo
+    first, block, lo, hi, cols, rows, (bounds_line, flags) = _dump_frame(
+        path, frame, "NUMBER OF ATOMS", "ATOMS", "LAMMPS dump file")
     idx = {}
     for key, names in _ALIASES.items():
         found = [c for c in names if c in cols]
@@ -191,15 +219,32 @@ def read_lammps_dump(path, tol=DEFAULT_TOL, frame=-1, contacts=None, contact_col
             raise InputError(path, f"line {first - 1}",
                              f"a column {' or '.join(names)} in 'ITEM: ATOMS' (has {cols})")
         idx[key] = (found[0], cols.index(found[0]))
-    data = _table(path, first, cols, rows,
-                  [idx["id"][1], idx["x"][1], idx["y"][1], idx["radius"][1]])
+    z_found = [c for c in _Z_ALIASES if c in cols]
+    use = [idx["id"][1], idx["x"][1], idx["y"][1], idx["radius"][1]]
+    if z_found:
+        use.append(cols.index(z_found[0]))
+    data = _table(path, first, cols, rows, use)
+    d = PLANE
+    if z_found and np.ptp(data[:, -1]) > 0:  # spheres: a third coordinate that varies
+        d = SPACE
+        idx["z"] = (z_found[0], use[-1])
     ids = data[:, 0]
     _check_ids(path, "id", ids)
     if len(np.unique(ids)) != len(ids):
         raise InputError(path, "id", "unique atom ids")
     data = data[np.argsort(ids)]
-    x = data[:, 1:3].copy()
-    for a, key in enumerate(("x", "y")):
+    if d == SPACE:  # the z axis: periodic, with bounds (x and y: checked by _dump_frame)
+        if len(flags) >= d and flags[d - 1] != "pp":
+            raise InputError(path, f"line {bounds_line}", f"periodic x, y and z boundaries "
+                             f"('pp pp pp') for a 3D dump, got {' '.join(flags[:d])}")
+        if not np.isfinite(lo[d - 1]) or hi[d - 1] - lo[d - 1] <= 0:
+            raise InputError(path, f"line {bounds_line + d}", "two numbers 'zlo zhi' with "
+                             "zhi > zlo (the z bounds of a 3D dump: its z column varies)")
+    lo, hi = lo[:d], hi[:d]
+    box = hi - lo
+    coords = np.column_stack([data[:, 1], data[:, 2]] + ([data[:, 4]] if d == SPACE else []))
+    x = coords.copy()
+    for a, key in enumerate(AXES[:d]):
         if idx[key][0].endswith("s"):
             x[:, a] *= box[a]
         else:
@@ -231,19 +276,24 @@ def _check_ids(path, field, ids):
                          f"({bad.size} such values)")
 
 
-def _local_columns(path, header_line, cols, columns):
-    """Indices of the atom ids (and of the force, when named) in a ``dump local`` header."""
+def _local_columns(path, header_line, cols, columns, d):
+    """Indices of the atom ids (and of the force's d components fx, fy[, fz], when named) in
+    a ``dump local`` header."""
     names = [c for c in cols if c != "index"]
     columns = dict(columns or {})
-    unknown = set(columns) - {"id1", "id2", "fx", "fy"}
+    force_keys = tuple(f"f{axis}" for axis in AXES[:d])
+    unknown = set(columns) - {"id1", "id2", *force_keys}
     if unknown:
-        raise InputError(path, "contact_columns", f"keys among id1, id2, fx, fy, got "
-                         f"{sorted(unknown)}")
+        raise InputError(path, "contact_columns", f"keys among id1, id2, "
+                         f"{', '.join(force_keys)} (a {d}D dump), got {sorted(unknown)}")
     if "id1" not in columns and len(names) >= 2:
         columns.setdefault("id1", names[0])
         columns.setdefault("id2", names[1])
-    if ("fx" in columns) != ("fy" in columns):
-        raise InputError(path, "contact_columns", "both fx and fy, or neither")
+    given = [k in columns for k in force_keys]
+    if any(given) and not all(given):
+        which = ("both fx and fy, or neither" if d == PLANE else
+                 f"all of {', '.join(force_keys)} (the force of a {d}D dump), or none")
+        raise InputError(path, "contact_columns", which)
     out = {}
     for key, names in columns.items():
         names = [names] if isinstance(names, str) else list(names)
@@ -263,34 +313,42 @@ def _local_columns(path, header_line, cols, columns):
 def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAULT_TOL,
                       columns=None, frame=-1) -> Packing:
     """Contacts from a LAMMPS ``dump local`` (e.g. ``compute property/local patom1 patom2
-    cutoff radius`` beside ``compute pair/local fx fy``), for the atoms (x, r, ids) of the
-    per-atom dump of the same timestep (:func:`read_lammps_dump` with ``contacts=``).
+    cutoff radius`` beside ``compute pair/local fx fy fz``), for the atoms (x (N, d), r, ids)
+    of the per-atom dump of the same timestep (:func:`read_lammps_dump` with ``contacts=``).
 
-    ``columns``: ``{"id1": ..., "id2": ..., "fx": ..., "fy": ...}`` header names (default:
-    the first two columns after ``index`` are the ids, no force); a force component may be a
-    list of columns, summed: LAMMPS's granular pair styles put the normal force in
-    ``pair/local fx fy`` and the tangential one in ``p1 p2``, so ``{"fx": ["c_pf[1]",
-    "c_pf[3]"], "fy": ["c_pf[2]", "c_pf[4]"]}`` for ``pair/local fx fy p1 p2``. Every listed
-    pair is a contact as LAMMPS saw it, except that with a force only the pairs that carry
-    one are kept (``pair/local`` also lists neighbours within the largest radius sum that do not
-    touch). The force is the one on atom id1 by atom id2; it is stored as ``fn`` (repulsive
-    positive) and ``ft``. ``attrs['contact_comparison']`` says how these contacts differ
+    ``columns``: ``{"id1": ..., "id2": ..., "fx": ..., "fy": ..., "fz": ...}`` header names
+    (``fz`` in 3D only; default: the first two columns after ``index`` are the ids, no force);
+    a force component may be a list of columns, summed: LAMMPS's granular pair styles put the
+    normal force in ``pair/local fx fy [fz]`` and the tangential one in ``p1 p2 [p3]``, so
+    ``{"fx": ["c_pf[1]", "c_pf[3]"], "fy": ["c_pf[2]", "c_pf[4]"]}`` for ``pair/local fx fy
+    p1 p2`` in 2D. LIGGGHTS's ``compute pair/gran/local id force`` writes id1 id2, a periodic
+    flag, then fx fy fz: its ids are the first two columns and ``{"fx": "c_cpgl[4]", "fy":
+    "c_cpgl[5]", "fz": "c_cpgl[6]"}`` names the force. Every listed pair is a contact as
+    LAMMPS saw it, except that with a force only the pairs that carry one are kept
+    (``pair/local`` also lists neighbours within the largest radius sum that do not touch).
+    The force is the one on atom id1 by atom id2; it is stored as ``fn`` (repulsive
+    positive) and ``ft`` (granfem.packing.io: in 2D the component along t = (-n_2, n_1), in 3D
+    the vector f + fn n). ``attrs['contact_comparison']`` says how these contacts differ
     from the ones detected from the overlap within ``tol``.
     """
     path = Path(path)
-    first, block, _, _, cols, rows = _dump_frame(path, frame, "NUMBER OF ENTRIES", "ENTRIES",
-                                                 "LAMMPS dump local file")
-    use = _local_columns(path, first - 1, cols, columns)
+    first, block, _, _, cols, rows, _ = _dump_frame(path, frame, "NUMBER OF ENTRIES",
+                                                    "ENTRIES", "LAMMPS dump local file")
+    dim = x.shape[1]
+    use = _local_columns(path, first - 1, cols, columns, dim)
     local_step = block[1].strip() if len(block) > 1 else ""
     if timestep is not None and local_step != timestep:
         raise InputError(path, "ITEM: TIMESTEP", f"the per-atom dump's timestep {timestep}, "
                          f"got {local_step}")
-    order = use["id1"] + use["id2"] + (use["fx"] + use["fy"] if "fx" in use else [])
+    force_keys = [f"f{axis}" for axis in AXES[:dim]] if "fx" in use else []
+    order = use["id1"] + use["id2"] + [c for key in force_keys for c in use[key]]
     data = _table(path, first, cols, rows, order)
-    if "fx" in use:  # each force component is the sum of its columns
-        nx = len(use["fx"])
-        data = np.column_stack([data[:, :2], data[:, 2:2 + nx].sum(axis=1),
-                                data[:, 2 + nx:].sum(axis=1)])
+    if force_keys:  # each force component is the sum of its columns
+        parts, at = [data[:, :2]], 2
+        for key in force_keys:
+            parts.append(data[:, at:at + len(use[key])].sum(axis=1))
+            at += len(use[key])
+        data = np.column_stack(parts)
     _check_ids(path, "id1, id2", data[:, :2])
     pair_ids = data[:, :2].astype(np.int64)
     pos = np.searchsorted(ids, pair_ids)
@@ -300,25 +358,34 @@ def read_lammps_local(path, x, r, box, ids, attrs=None, timestep=None, tol=DEFAU
         i = int(np.flatnonzero(missing.any(axis=1))[0])
         raise InputError(path, f"line {first + i}", f"atom ids of the per-atom dump, got "
                          f"{pair_ids[i].tolist()} ({int(missing.any(axis=1).sum())} such rows)")
-    force = data[:, 2:4] if "fx" in use else None
+    force = data[:, 2:2 + dim] if force_keys else None
     if force is not None:  # pair/local lists the neighbours: the contacts carry a force
-        loaded = np.hypot(force[:, 0], force[:, 1]) > 0
+        loaded = np.any(force != 0, axis=1)
         pos, force = pos[loaded], force[loaded]
     p, q = pos[:, 0], pos[:, 1]
-    d = x[q] - x[p]
-    shift = -np.rint(d / box).astype(np.int64)
-    l = d + shift * box
+    between = x[q] - x[p]
+    shift = -np.rint(between / box).astype(np.int64)
+    l = between + shift * box
     extra = {}
     if force is not None:
         n = l / np.linalg.norm(l, axis=1)[:, None]
-        extra = {"fn": -np.einsum("ca,ca->c", force, n),
-                 "ft": force[:, 1] * n[:, 0] - force[:, 0] * n[:, 1]}
+        fn = -np.einsum("ca,ca->c", force, n)
+        extra = {"fn": fn, "ft": _tangential(force, fn, n)}
     attrs = dict(attrs or {}, source_format="lammps dump custom + dump local",
                  contacts_file=str(path))
     attrs["contact_comparison"] = compare_contacts(np.column_stack([p, q]), x, r, box, tol)
     packing = Packing(np.asarray(box, float), x, r, np.column_stack([p, q]), shift,
                       extra=extra, attrs=attrs, source=str(path))
     return packing.validate()
+
+
+def _tangential(force, fn, n):
+    """The tangential part of the force on p by q as granfem stores it
+    (granfem.packing.io.tangential_force_shape): in the plane its component along
+    t = (-n_2, n_1), in 3D the vector f - (f . n) n = f + fn n."""
+    if len(tangential_force_shape(len(fn), n.shape[1])) == 1:
+        return force[:, 1] * n[:, 0] - force[:, 0] * n[:, 1]
+    return force + fn[:, None] * n
 
 
 def compare_contacts(contacts, x, r, box, tol=DEFAULT_TOL) -> dict:
@@ -358,14 +425,21 @@ def compare_contacts(contacts, x, r, box, tol=DEFAULT_TOL) -> dict:
 
 
 def read_xyr(path, box=None, tol=DEFAULT_TOL) -> Packing:
-    """Read ``x y r`` per line (whitespace or comma separated; ``#`` comments; an optional
-    header line of column names ``x,y,r`` in any order). The box is ``box=(Lx, Ly)`` or a
-    ``# box Lx Ly`` comment line; positions are taken modulo the box.
+    """Read ``x y r`` (disks) or ``x y z r`` (spheres) per line: whitespace, tab or comma
+    separated; ``#`` comments; an optional header line of column names (``x,y,r`` or
+    ``x y z r`` in any order, other names ignored) or Yade's first line ``#format x_y_z_r``
+    (``export.text``; also ``x_y_z_r_matId``, ``id_x_y_z_r_matId``: the names between the
+    underscores). The box is ``box=(Lx, Ly[, Lz])`` or a ``# box Lx Ly [Lz]`` comment line
+    (Yade's text export has none: give it); positions are taken modulo the box.
+
+    The dimension d is the box's length count, or 3 where the header names a z column;
+    without a header the first d + 1 columns are the centre and the radius (a 2D file may
+    carry more columns, ignored as before).
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(path, "file", "an existing text file of 'x y r' lines")
-    cols = None
+        raise InputError(path, "file", "an existing text file of 'x y r' or 'x y z r' lines")
+    names = None  # the header's column names, lower case
     rows = []
     file_box = None
     try:
@@ -373,6 +447,7 @@ def read_xyr(path, box=None, tol=DEFAULT_TOL) -> Packing:
     except UnicodeDecodeError as exc:
         raise InputError(path, "file", f"a UTF-8 text file of 'x y r' lines (not UTF-8 at "
                          f"byte {exc.start})") from None
+    body = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
         if not s:
@@ -381,48 +456,69 @@ def read_xyr(path, box=None, tol=DEFAULT_TOL) -> Packing:
             parts = s[1:].replace(",", " ").split()
             if parts and parts[0].lower() == "box":
                 try:
-                    file_box = (float(parts[1]), float(parts[2]))
-                except (IndexError, ValueError):
-                    raise InputError(path, f"line {lineno}",
-                                     "'# box Lx Ly' with two numbers") from None
+                    file_box = tuple(float(v) for v in parts[1:])
+                except ValueError:
+                    file_box = ()
+                if len(file_box) not in DIMENSIONS:
+                    raise InputError(path, f"line {lineno}", "'# box Lx Ly' or '# box Lx Ly "
+                                     "Lz' with two or three numbers")
+            elif parts and parts[0].lower() == "format" and len(parts) == 2 and names is None \
+                    and not body:  # Yade: '#format x_y_z_r'
+                names = (lineno, [n.lower() for n in parts[1].split("_")])
             continue
         parts = s.replace(",", " ").split()
-        if cols is None and not rows and not _is_number(parts[0]):
-            names = [p.lower() for p in parts]
-            missing = [c for c in ("x", "y", "r") if c not in names]
-            if missing:
-                raise InputError(path, f"line {lineno}",
-                                 f"a header naming columns x, y, r (missing {missing})")
-            cols = [names.index(c) for c in ("x", "y", "r")]
+        if names is None and not body and not _is_number(parts[0]):
+            names = (lineno, [p.lower() for p in parts])
             continue
-        use = cols or [0, 1, 2]
+        body.append((lineno, s, parts))
+    if not body:
+        raise InputError(path, "file", "at least one 'x y r' or 'x y z r' line")
+    if box is None:
+        box = file_box
+    header_d = None
+    if names is not None:
+        header_d = SPACE if AXES[SPACE - 1] in names[1] else PLANE
+    if box is None:
+        want = {PLANE: "(Lx, Ly)", SPACE: "(Lx, Ly, Lz)"}.get(header_d,
+                                                              "(Lx, Ly) or (Lx, Ly, Lz)")
+        raise InputError(path, "box", f"the periodic box {want}: pass box=... (the scene's "
+                         f"packing.box) or add a '# box ...' line")
+    box = np.asarray(box, dtype=float).reshape(-1)
+    if len(box) not in DIMENSIONS or np.any(box <= 0):
+        raise InputError(path, "box", f"two or three positive lengths, got {box.tolist()}")
+    d = len(box)
+    if header_d is not None and header_d != d:
+        raise InputError(path, "box", f"{header_d} lengths for the columns of line "
+                         f"{names[0]} ({' '.join(names[1])}), got {box.tolist()}")
+    wanted = list(AXES[:d]) + ["r"]
+    columns_text = " ".join(wanted)
+    if names is not None:
+        missing = [c for c in wanted if c not in names[1]]
+        if missing:
+            raise InputError(path, f"line {names[0]}",
+                             f"a header naming columns {', '.join(wanted)} (missing {missing})")
+        use = [names[1].index(c) for c in wanted]
+    else:
+        use = list(range(d + 1))
+    for lineno, s, parts in body:
         if len(parts) <= max(use):
             raise InputError(path, f"line {lineno}", f"at least {max(use) + 1} columns "
-                             f"(x y r), got {len(parts)}: '{s}'")
+                             f"({columns_text}), got {len(parts)}: '{s}'")
         try:
             rows.append([float(parts[c]) for c in use])
         except ValueError:
-            raise InputError(path, f"line {lineno}", f"numbers x y r, got '{s}'") from None
-    if not rows:
-        raise InputError(path, "file", "at least one 'x y r' line")
-    if box is None:
-        box = file_box
-    if box is None:
-        raise InputError(path, "box", "the periodic box (Lx, Ly): pass box=... or add a "
-                         "'# box Lx Ly' line")
-    box = np.asarray(box, dtype=float).reshape(-1)
-    if box.shape != (2,) or np.any(box <= 0):
-        raise InputError(path, "box", f"two positive lengths, got {box.tolist()}")
+            raise InputError(path, f"line {lineno}", f"numbers {columns_text}, got "
+                             f"'{s}'") from None
     data = np.asarray(rows)
-    r = data[:, 2]
+    r = data[:, d]
     if np.any(r <= 0):
         i = int(np.argmax(r <= 0))
         raise InputError(path, f"row {i + 1}", f"a radius > 0, got {r[i]}")
     if np.any(box < 2 * (2 * r.max())):
         raise InputError(path, "box", f"lengths of at least two largest diameters "
                          f"({4 * r.max():.6g}), got {box.tolist()}")
-    return _packing_from_xyr(path, np.mod(data[:, :2], box), r, box, tol,
-                             {"source_format": "x y r text", "contact_tol": tol})
+    return _packing_from_xyr(path, np.mod(data[:, :d], box), r, box, tol,
+                             {"source_format": f"{columns_text} text", "contact_tol": tol})
 
 
 def _is_number(s):
