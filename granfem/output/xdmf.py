@@ -1,16 +1,23 @@
-"""XDMF (+HDF5) files of particle fields for ParaView, via meshio.
+"""XDMF (+HDF5) files of particle fields for ParaView, via meshio, in 2D and 3D.
 
 Each field set is two files, ``NAME_particles.xdmf`` and ``NAME_contacts.xdmf`` (meshio
 cannot read back a mixed vertex + line topology, so each file has one cell type):
 
-- particles: points (``vertex`` cells) with ``radius``, packing index ``particle`` and,
-  per loading L, the fluctuation displacement ``u_L`` (3 components, those beyond d zero,
-  so ParaView can glyph it) and rotation ``omega_L`` (a scalar in 2D), plus any extra node
-  arrays;
-- contacts: ``line`` cells with normal and tangential force ``fn_L``, ``ft_L``, on the
-  same points plus, for each contact that crosses the periodic boundary, the head's image
-  at X^p + l (flagged ``image = 1``, repeating the head's point data), so that such a
-  contact is drawn to the neighbour's image, not across the box.
+- particles: points (``vertex`` cells, (N, 3): a disk's z is 0) with ``radius``, packing
+  index ``particle`` and, per loading L, the fluctuation displacement ``u_L`` (3 components,
+  those beyond d zero, so ParaView can glyph it) and rotation ``omega_L`` (a scalar in 2D,
+  the rotation vector (N, 3) in 3D), plus any extra node arrays;
+- contacts: ``line`` cells, one per contact, with the normal force ``fn_L`` and the
+  tangential force ``ft_L`` (as the packing format stores it, granfem.packing.io: in 2D the
+  component along t = (-n_2, n_1), in 3D the Cartesian vector (M, 3)), on the same points
+  plus, for each contact that crosses the periodic boundary, the head's image at X^p + l
+  (flagged ``image = 1``, repeating the head's point data), so that such a contact is drawn
+  to the neighbour's image, not across the box.
+
+In ParaView, open ``NAME_particles.xdmf`` with the Xdmf3 reader and apply Glyph (type
+Sphere, Scale Array ``radius``, Scale Factor 2: the sphere glyph's own radius is 0.5) to see
+the particles as disks or spheres; ``NAME_contacts.xdmf`` is the force network (Tube or
+colour by ``fn_L``).
 
 Under MPI the data are gathered on rank 0 (the explicit owner of the file, with mpi4py:
 a field is an array of each rank's owned DOFs), which writes the HDF5 file and the XML
@@ -99,17 +106,30 @@ def _write_meshes(paths, nw, point_data, forces) -> None:
     point_data["radius"] = nw.radius[source]
     point_data["particle"] = nw.particle[source].astype(np.float64)
     point_data["image"] = (np.arange(len(source)) >= nw.n_nodes).astype(np.float64)
-    tangents = d - 1  # tangential force components (zero without tangential springs)
     for name, f in forces.items():
-        ft = f[:, 1:] if f.shape[1] > 1 else np.zeros((nw.n_contacts, tangents))
         cell_data[f"fn_{name}"] = [f[:, 0]]
-        cell_data[f"ft_{name}"] = [ft[:, 0] if tangents == 1 else ft]
+        cell_data[f"ft_{name}"] = [tangential_force(nw, f)]
     real = {k: v[: nw.n_nodes] for k, v in point_data.items()}
     _write_atomic(paths[0], meshio.Mesh(points[: nw.n_nodes],
                                         [("vertex", np.arange(nw.n_nodes)[:, None])],
                                         point_data=real))
     _write_atomic(paths[1], meshio.Mesh(points, [("line", np.column_stack([tail, line_head]))],
                                         point_data=point_data, cell_data=cell_data))
+
+
+def tangential_force(nw, f: np.ndarray) -> np.ndarray:
+    """The tangential part of contact-frame forces (M, k) = (f_n, f_t...) as the packing
+    format stores ``ft``: in the plane its one component along t, (M,); in 3D the Cartesian
+    vector sum_k f_t,k t_k, (M, 3) (zero without tangential springs: k = 1)."""
+    tangents = nw.dim.constraints_per_contact(True) - 1  # tangent directions: d - 1
+    if f.shape[1] == 1:  # no tangential springs
+        return np.zeros(len(f)) if tangents == 1 else np.zeros((len(f), SPACE))
+    if tangents == 1:
+        return f[:, 1]
+    frame = nw.dim.frame(nw.normal, nw.tangent)  # (M, d, d): rows n, t_1, ..., t_{d-1}
+    out = np.zeros((len(f), SPACE))
+    out[:, : frame.shape[2]] = np.einsum("mk,mki->mi", f[:, 1:], frame[:, 1:, :])
+    return out
 
 
 def _write_atomic(path: Path, mesh) -> None:
