@@ -19,7 +19,7 @@ from pathlib import Path
 from granfem.errors import InputError
 from granfem.keys import Key
 from granfem.methods import registry
-from granfem.model.dimension import QUANTITIES
+from granfem.model.dimension import QUANTITIES, SUPPORTED
 from granfem.model.element import LEVER_ARMS
 
 SCHEMA: dict[str, dict[str, Key]] = {
@@ -38,10 +38,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "contacts_file": Key("path", None, "LAMMPS dump custom: a 'dump local' file of the "
                              "same timestep holding the contacts as LAMMPS saw them (atom "
                              "ids, forces), used instead of detecting them by overlap"),
-        "box": Key("list[float]", [], "text files: (Lx, Ly) of the periodic box, if the "
-                   "file does not give it"),
+        "box": Key("list[float]", [], "text files: (Lx, Ly) of the periodic box, or (Lx, "
+                   "Ly, Lz) for 'x y z r' spheres (Yade's export), if the file does not "
+                   "give it"),
         "filter": Key("bool", True, "apply the Section 4 filtering of unstable contacts"),
-        "tile": Key("list[int]", [1, 1], "tile the periodic packing kx x ky times"),
+        "tile": Key("list[int]", [1, 1], "tile the periodic packing kx x ky (x kz in 3D) "
+                    "times: one count per axis of the packing"),
     },
     "contact": {
         "kn": Key("float", 1.0, "normal contact stiffness k_n (moduli are reported / k_n)"),
@@ -177,13 +179,15 @@ def _check_values(src, scene):
             and not Path(pk["file"]).name.startswith("dump."):
         raise InputError(src, "packing.contacts_file", "a LAMMPS packing.file (a dump "
                          "custom: .dump, .lammpstrj, .lammps or dump.*) beside it")
-    if pk["box"] and (len(pk["box"]) != 2 or min(pk["box"]) <= 0):
-        raise InputError(src, "packing.box", f"two lengths > 0, got {pk['box']}")
+    if pk["box"] and (len(pk["box"]) not in SUPPORTED or min(pk["box"]) <= 0):
+        raise InputError(src, "packing.box", f"one length > 0 per axis "
+                         f"({' or '.join(map(str, SUPPORTED))} of them), got {pk['box']}")
     if not 0.0 <= pk["contact_tol"] < 1.0:
         raise InputError(src, "packing.contact_tol", f"in [0, 1), got {pk['contact_tol']}")
     tile = pk["tile"]
-    if len(tile) != 2 or min(tile) < 1 or max(tile) > MAX_TILE:
-        raise InputError(src, "packing.tile", f"two integers in [1, {MAX_TILE}], got {tile}")
+    if len(tile) not in SUPPORTED or min(tile) < 1 or max(tile) > MAX_TILE:
+        raise InputError(src, "packing.tile", f"one integer in [1, {MAX_TILE}] per axis "
+                         f"({' or '.join(map(str, SUPPORTED))} of them), got {tile}")
     kn = scene["contact"]["kn"]
     if not 1.0 / STIFFNESS_LIMIT <= kn <= STIFFNESS_LIMIT:
         raise InputError(src, "contact.kn", f"> 0 and within [1e-150, 1e150], got {kn}")

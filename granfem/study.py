@@ -75,8 +75,8 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
         extra = {"contacts": pk["contacts_file"]} if pk["contacts_file"] else {}
         packing = agreed(comm, read_any, pk["file"], tol=pk["contact_tol"],
                          box=pk["box"] or None, **extra)
-    kx, ky = pk["tile"]
-    return agreed(comm, tile, packing, kx, ky) if (kx, ky) != (1, 1) else packing
+    counts = tuple(pk["tile"])  # one per axis of the packing (granfem.packing.tiling)
+    return agreed(comm, tile, packing, counts) if any(k != 1 for k in counts) else packing
 
 
 def model_network(packing, result):

@@ -118,17 +118,18 @@ def _write_meshes(paths, nw, point_data, forces) -> None:
 
 
 def tangential_force(nw, f: np.ndarray) -> np.ndarray:
-    """The tangential part of contact-frame forces (M, k) = (f_n, f_t...) as the packing
-    format stores ``ft``: in the plane its one component along t, (M,); in 3D the Cartesian
-    vector sum_k f_t,k t_k, (M, 3) (zero without tangential springs: k = 1)."""
+    """The tangential part of contact-frame forces (M, k) = (f_n, f_t1...) as the packing
+    format stores ``ft`` (granfem.packing.io): in the plane its one component along t,
+    (M,); in 3D the Cartesian vector sum_k f_tk t_k, (M, 3) (zero without tangential
+    springs: k = 1)."""
     tangents = nw.dim.constraints_per_contact(True) - 1  # tangent directions: d - 1
     if f.shape[1] == 1:  # no tangential springs
         return np.zeros(len(f)) if tangents == 1 else np.zeros((len(f), SPACE))
     if tangents == 1:
         return f[:, 1]
-    frame = nw.dim.frame(nw.normal, nw.tangent)  # (M, d, d): rows n, t_1, ..., t_{d-1}
+    along = np.column_stack([np.zeros(len(f)), f[:, 1:]])  # the normal part left out
     out = np.zeros((len(f), SPACE))
-    out[:, : frame.shape[2]] = np.einsum("mk,mki->mi", f[:, 1:], frame[:, 1:, :])
+    out[:, : nw.dim.d] = nw.dim.to_cartesian(along, nw.normal, nw.tangent)
     return out
 
 
