@@ -57,6 +57,11 @@ DIMENSIONS = (PLANE, SPACE)
 PARTICLE = {PLANE: "disk", SPACE: "sphere"}  # what a particle is called in messages
 
 
+def _dimension_text(shape) -> str:
+    return (f"shape (N, d) with d in {DIMENSIONS} ({PARTICLE[PLANE]}s or {PARTICLE[SPACE]}s), "
+            f"got {tuple(shape)}")
+
+
 def tangential_force_shape(m: int, d: int) -> tuple:
     """The shape of ``ft`` for M contacts in d dimensions: one tangent direction in the
     plane (a scalar along t, (M,)), a Cartesian vector (M, d) in space."""
@@ -100,6 +105,8 @@ class Packing:
         src = self.source
         x = _float_array(src, "x", self.x, (None, None), shape_text="(N, d)")
         d = x.shape[1]
+        if d not in DIMENSIONS:
+            raise InputError(src, "x", _dimension_text(x.shape))
         box = _float_array(src, "box", self.box, (d,), shape_text="(d,) with d = x.shape[1]")
         n = len(x)
         r = _float_array(src, "r", self.r, (n,), shape_text="(N,) with N = len(x)")
@@ -318,6 +325,8 @@ class Header:
         shape = {name: self.arrays[name][0] for name in REQUIRED + OPTIONAL
                  if name in self.arrays}
         n, d = shape["x"] if len(shape["x"]) == 2 else (None, None)  # d: the dimension
+        if d is not None and d not in DIMENSIONS:
+            raise InputError(src, "x", _dimension_text(shape["x"]))
         m = shape["contacts"][0] if len(shape["contacts"]) == 2 else (
             0 if shape["contacts"] == (0,) else None)  # an empty (0,) array: no contacts
         expected = {"box": ((d,), f"(d,) with d = x.shape[1] = {d}"), "x": ((n, d), "(N, d)"),
