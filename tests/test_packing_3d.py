@@ -10,16 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from granfem import scene as scenes
 from granfem.errors import InputError
 from granfem.generator.minimise import MinimiseParams, make_packing, non_rattlers
 from granfem.model.dimension import dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.io import Packing, read_packing, write_packing
-from granfem.packing.lattice import perturbed_cubic_lattice, perturbed_lattice
+from granfem.packing.lattice import fcc_lattice, perturbed_cubic_lattice, perturbed_lattice
 from granfem.packing.readers import detect_contacts
 from granfem.packing.tiling import tile
+from granfem.study import run
 
-pytestmark = pytest.mark.serial  # numpy, scipy, h5py: the one-rank pass
+serial = pytest.mark.serial  # numpy, scipy, h5py: the one-rank pass (all but the XDMF run)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "inputs" / "packing_spheres_N2000.h5"
@@ -39,6 +41,7 @@ def spheres_with_forces(seed=4) -> Packing:
     return pk.validate()
 
 
+@serial
 def test_round_trip_hdf5_and_npz_in_3d(tmp_path):
     pk = spheres_with_forces()
     assert pk.dim == 3 and pk.x.shape[1] == pk.shift.shape[1] == pk.extra["ft"].shape[1] == 3
@@ -67,6 +70,7 @@ SPHERES = spheres_with_forces()
 DISKS = perturbed_lattice(4, 4, seed=1)
 
 
+@serial
 @pytest.mark.parametrize("change, field, words", [
     ({"box": SPHERES.box[:2]}, "box", "(d,) with d = x.shape[1] = 3"),  # x (N, 3), box (2,)
     ({"shift": SPHERES.shift[:, :2]}, "shift", "(M, d)"),
@@ -84,6 +88,7 @@ def test_3d_shape_errors_name_file_and_field(tmp_path, change, field, words):
     assert info.value.source.endswith("bad.npz")
 
 
+@serial
 def test_tangential_vectors_must_be_tangential(tmp_path):
     n = SPHERES.branch()[0] / np.linalg.norm(SPHERES.branch()[0])
     ft = SPHERES.extra["ft"].copy()
@@ -97,6 +102,7 @@ def test_tangential_vectors_must_be_tangential(tmp_path):
     assert read_packing(tmp_path / "fine.npz").n_contacts == SPHERES.n_contacts
 
 
+@serial
 def test_a_2d_file_keeps_its_scalar_ft(tmp_path):
     """2D files are read as before: ft (M,), and a vector ft in 2D is refused."""
     m = DISKS.n_contacts
@@ -111,6 +117,7 @@ def test_a_2d_file_keeps_its_scalar_ft(tmp_path):
     assert info.value.field == "ft" and "(M,)" in info.value.expected
 
 
+@serial
 @pytest.mark.parametrize("counts", [(2, 1, 3), (2,)], ids=["2x1x3", "2x2x2"])
 def test_tiling_in_3d_keeps_contacts_and_branch_vectors(counts):
     base = spheres_with_forces()
@@ -135,6 +142,7 @@ def test_tiling_in_3d_keeps_contacts_and_branch_vectors(counts):
     np.testing.assert_array_equal(counts_tiled, np.tile(counts_base, copies))
 
 
+@serial
 def test_tiling_counts_per_axis_and_the_2d_key():
     with pytest.raises(InputError) as info:
         tile(spheres_with_forces(), 2, 2)  # two counts for a 3D packing
@@ -172,6 +180,7 @@ def resultants(pk):
     return out
 
 
+@serial
 def test_minimised_forces_are_balanced_to_the_stated_residual(minimised):
     pk = minimised
     force_ratio, _ = residual(resultants(pk), None, pk.extra["fn"], pk.r.mean())
@@ -180,6 +189,7 @@ def test_minimised_forces_are_balanced_to_the_stated_residual(minimised):
     np.testing.assert_array_equal(pk.extra["ft"], np.zeros((pk.n_contacts, 3)))
 
 
+@serial
 def test_minimised_contacts_are_the_overlapping_pairs(minimised):
     pk = minimised
     p, q = pk.contacts.T
@@ -190,6 +200,7 @@ def test_minimised_contacts_are_the_overlapping_pairs(minimised):
     assert found.tolist() == pk.contacts.tolist() and shift.tolist() == pk.shift.tolist()
 
 
+@serial
 def test_minimised_pressure_and_fraction(minimised):
     pk = minimised
     volume = float(np.prod(pk.box))
@@ -203,6 +214,7 @@ def test_minimised_pressure_and_fraction(minimised):
     assert abs(cv - 0.25) < 0.06  # lognormal, std/mean 0.25 (96 samples)
 
 
+@serial
 def test_minimised_packing_is_jammed(minimised):
     """Coordination over the non-rattlers above 2d = 6 (frictionless spheres jammed above
     isostaticity at P > 0), counted here independently."""
@@ -220,6 +232,7 @@ def test_minimised_packing_is_jammed(minimised):
     assert non_rattlers(pk.n_particles, pk.contacts, 3).tolist() == keep.tolist()
 
 
+@serial
 def test_minimiser_in_2d():
     """The same code in the plane: jammed disks, coordination above 2d = 4."""
     pk = make_packing(MinimiseParams(n=64, dim=2, seed=2, pressure=1e-3))
@@ -231,6 +244,7 @@ def test_minimiser_in_2d():
 
 # -- the shipped packing ---------------------------------------------------------------------
 
+@serial
 @pytest.mark.skipif(not SHIPPED.exists(), reason="inputs/packing_spheres_N2000.h5 not made")
 def test_shipped_sphere_packing():
     pk = read_packing(SHIPPED)
@@ -242,3 +256,51 @@ def test_shipped_sphere_packing():
     assert a["coordination_non_rattlers"] > 6.0
     ball = dimension(3).ball_measure(pk.r).sum() / np.prod(pk.box)
     np.testing.assert_allclose(ball, a["solid_fraction"], rtol=1e-12)
+
+
+# -- XDMF in 3D --------------------------------------------------------------------------------
+
+XDMF_SCENE = """
+[packing]
+file = "packing.h5"
+[contact]
+kn = 2.0
+kt_over_kn = [0.5]
+[analysis]
+methods = ["global"]
+[output]
+dir = "out"
+xdmf = true
+"""
+
+
+def test_xdmf_fields_of_spheres(shared_tmp):
+    """ParaView's fields of an FCC crystal (every sphere a centre of symmetry: the exact
+    fluctuation is zero, the forces the affine ones): points (N, 3) with radius, u and omega
+    vectors (N, 3), one line per contact drawn to the periodic image, fn and the tangential
+    force vector ft (M, 3) = kt (alpha l - (n . alpha l) n) under the G loading."""
+    import meshio
+    from helpers import write_scene
+
+    pk = fcc_lattice(2, 2, 2)
+    run(scenes.load(write_scene(shared_tmp, XDMF_SCENE, packing=pk)), fresh=True)
+    parts = meshio.read(shared_tmp / "out" / "global_kt0.5_particles.xdmf")
+    lines = meshio.read(shared_tmp / "out" / "global_kt0.5_contacts.xdmf")
+    assert parts.points.shape == (pk.n_particles, 3)
+    np.testing.assert_allclose(parts.point_data["radius"], 0.5, rtol=1e-15)
+    for name in ("u_K", "u_G", "omega_K", "omega_G"):
+        assert parts.point_data[name].shape == (pk.n_particles, 3)
+        assert np.abs(parts.point_data[name]).max() < 1e-12
+    ends = lines.points[lines.cells[0].data]
+    assert len(ends) == pk.n_contacts and lines.point_data["image"].sum() > 0
+    branch = ends[:, 1] - ends[:, 0]
+    np.testing.assert_allclose(np.linalg.norm(branch, axis=1), 1.0, rtol=1e-12)  # no crossing
+    n = branch / np.linalg.norm(branch, axis=1)[:, None]
+    alpha = dimension(3).loadings["G"]
+    stretch = branch @ alpha.T
+    along = np.einsum("mi,mi->m", n, stretch)
+    np.testing.assert_allclose(lines.cell_data["fn_G"][0], 2.0 * along, rtol=0, atol=1e-12)
+    ft = lines.cell_data["ft_G"][0]
+    assert ft.shape == (pk.n_contacts, 3)
+    np.testing.assert_allclose(ft, 1.0 * (stretch - along[:, None] * n), rtol=0, atol=1e-12)
+    assert np.abs(ft).max() > 0.1  # the shear loads the tangential springs
