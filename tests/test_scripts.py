@@ -52,6 +52,7 @@ RUNS: dict[str, list[str]] = {
     "bench_trade.py": HELP,
     "check_paraview.py": ["pvbatch"],
     "install.sh": ["bash", "-n"],
+    "make_packing_3d.py": HELP,
     "measure_memory.py": ["text", "100"],  # no --help: reads a 2,000-disk dump in a child
     "run.sh": ["bash", "{script}", "--help"],
     "test.sh": ["bash", "-n"],
