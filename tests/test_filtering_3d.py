@@ -294,6 +294,53 @@ def test_periodic_crystal_with_a_sphere_in_a_hole(directions, expected):
         directions)
 
 
+def two_colouring(n_nodes, contacts):
+    """s_p = +-1 with s_p = -s_q on every contact, or None if the graph has an odd cycle."""
+    sign = np.zeros(n_nodes, dtype=int)
+    neighbours = [[] for _ in range(n_nodes)]
+    for p, q in contacts:
+        neighbours[p].append(q)
+        neighbours[q].append(p)
+    for start in range(n_nodes):
+        if sign[start]:
+            continue
+        sign[start], queue = 1, [start]
+        while queue:
+            p = queue.pop()
+            for q in neighbours[p]:
+                if not sign[q]:
+                    sign[q] = -sign[p]
+                    queue.append(q)
+                elif sign[q] == sign[p]:
+                    return None
+    return sign
+
+
+@pytest.mark.parametrize("cells, bipartite", [(4, True), (3, False)])
+def test_gear_modes_of_a_bipartite_network(cells, bipartite):
+    """With k_t > 0, a network whose contact graph has no odd cycle turns as a train of
+    gears: u = 0, w^p = s_p omega / R_p (s = +-1 alternating), so a^p w^p + a^q w^q = 0 at
+    every contact with either lever arm: d (d - 1) / 2 floppy modes (omega in R^3) that no
+    local rule sees (docs/filtering_3d.md). A perturbed simple cubic network of 4 cells a
+    side is bipartite, one of 3 cells is not (its periodic lines are odd cycles): 3 and 0."""
+    network = build_network(perturbed_cubic_lattice("simple cubic", cells, seed=0))
+    sign = two_colouring(network.n_nodes, network.contacts)
+    assert (sign is not None) == bipartite
+    dim = network.dim
+    for lever_arm in LEVER_ARMS:
+        count = rigidity.rank_count(network, True, lever_arm=lever_arm)
+        assert count.floppy_modes == (dim.n_rotations if bipartite else 0)
+        assert count.floppy_modes == rigidity.rank_count(network, True).floppy_modes
+    if bipartite:
+        b = dim.kinematic_matrix(network.normal, network.tangent, network.arms("radius"), True)
+        matrix = rigidity.compatibility_matrix(network.n_nodes, network.contacts, b)
+        for omega in np.eye(dim.d):
+            w = np.zeros((network.n_nodes, dim.dofs_per_node(True)))
+            w[:, dim.rotation] = sign[:, None] * omega / network.radius[:, None]
+            assert np.abs(matrix @ w.ravel()).max() < 1e-14
+    assert filter_contacts(network.n_nodes, network.contacts, dim).keep.all()
+
+
 def cluster_counts(packing, result, raw):
     """For each removed cluster: the criteria that removed its particles, its contacts and
     its floppy modes with the rest of the unfiltered network held (k_t = 0, k_t > 0)."""
