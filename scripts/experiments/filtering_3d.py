@@ -103,24 +103,28 @@ def summary(rows) -> str:
                      f"{equal}/{len(group)} |")
     clusters = [c for r in rows for c in r["clusters"]]
     first = [c for c in clusters if c["criteria"] == [0]]
-    other = [c for c in clusters if c["criteria"] != [0]]
-    small = [c for c in other if c["size"] <= 3]
-    large = [c for c in other if c["size"] > 3]
+    pairs = [c for c in clusters if c["criteria"] == [1] and c["size"] == 2]
+    triples = [c for c in clusters if c["criteria"] == [0, 2] and c["size"] == 3]
+    mixed = [c for c in clusters if c not in first + pairs + triples]
     gaps = [r["counts"][k]["gap"] for r in rows for k in ("kt=0", "kt>0")]
+
+    def held(group):
+        """Mechanisms with k_t > 0 among ``group``, and the held ones' smallest singular values."""
+        sigma = [c["sigma_min_kt"] for c in group if c["modes"][1] == 0]
+        text = f"{sum(c['modes'][1] >= 1 for c in group)}/{len(group)}"
+        return text + (f" (the held ones' smallest singular value over the largest: "
+                       f"{min(sigma):.2g} to {max(sigma):.2g}, median {np.median(sigma):.2g})"
+                       if sigma else "")
+
     lines += ["",
-              f"- {len(rows)} networks, {len(clusters)} removed clusters "
-              f"({len(first)} by criterion 1 alone, {len(other)} with criterion 2 or 3).",
+              f"- {len(rows)} networks, {len(clusters)} removed clusters: {len(first)} by "
+              f"criterion 1 alone, {len(pairs)} criterion-2 pairs, {len(triples)} criterion-3 "
+              f"triples (r and its two d-contact neighbours), {len(mixed)} mixed or larger.",
               f"- k_t = 0: clusters with at least one floppy mode of their own: "
               f"{sum(c['modes'][0] >= 1 for c in clusters)}/{len(clusters)}.",
-              f"- k_t > 0: criterion-1 clusters with a floppy mode of their own: "
-              f"{sum(c['modes'][1] >= 1 for c in first)}/{len(first)}; criterion 2/3 clusters "
-              f"of at most 3 particles (the criteria's own) that are mechanisms: "
-              f"{sum(c['modes'][1] >= 1 for c in small)}/{len(small)}"
-              + (f" (smallest singular value, held, over the largest: median "
-                 f"{np.median([c['sigma_min_kt'] for c in small]):.2g}, least "
-                 f"{min(c['sigma_min_kt'] for c in small):.2g})" if small else "")
-              + f"; larger mixed clusters that are: "
-              f"{sum(c['modes'][1] >= 1 for c in large)}/{len(large)}.",
+              f"- k_t > 0, clusters with a floppy mode of their own: criterion 1's "
+              f"{held(first)}; pairs {held(pairs)}; triples {held(triples)}; mixed "
+              f"{held(mixed)}.",
               f"- networks with F_raw = F_filtered + own modes at both k_t: "
               f"{sum(all(r['counts'][k]['equal'] for k in ('kt=0', 'kt>0')) for r in rows)}"
               f"/{len(rows)}.",
