@@ -30,6 +30,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from granfem.model.dimension import Dimension
 
@@ -125,9 +127,6 @@ def removed_clusters(n_particles: int, contacts: np.ndarray, result: FilterResul
     touched hold them). Each cluster is what the criteria claim to be a (near-)mechanism;
     granfem.model.rigidity.numerical_count(..., held=...) counts its floppy modes with the
     rest of the network held fixed."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     contacts = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     had = degree(n_particles, contacts, np.ones(len(contacts), dtype=bool)) > 0
     gone = had & ~result.active
