@@ -2,7 +2,7 @@
 check_extremes): kt/kn from 0 to 1e4 on a small jammed frictionless packing of spheres,
 networks cut to just above isostaticity with the exact numerical rank
 (scripts/experiments/stability.py: z = 6 - 6/N for central forces, 4 - 2/N with
-rotations), and a network whose radii span a factor 100.
+rotations), and small spheres of radius ratio 10 and 100 in the pockets of a lattice.
 
 The packings (tests/data/spheres_N120.h5, spheres_N300.h5) were made by
 `python -m granfem.generator.minimise --n 120 --dim 3 --seed 5` (and --n 300 --seed 3):
@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 from test_extremes import RATIOS, check_extremes, slope, stability, study
 
-from granfem.packing.io import Packing, read_packing
-from granfem.packing.lattice import perturbed_cubic_lattice
+from granfem.packing.io import read_packing
 
 DATA = Path(__file__).resolve().parent / "data"
 SMALL = DATA / "spheres_N120.h5"
@@ -63,24 +62,13 @@ def test_near_isostatic_spheres_with_rotations(shared_tmp):
     assert abs(slope(exact, "K") - 1) < 0.05 and abs(slope(exact, "G") - 1) < 0.05
 
 
-def radius_spread_network(ratio: float, seed: int = 2) -> Packing:
-    """A perturbed FCC network in which one sphere in five has its radius divided by
-    ``ratio`` (its lever arms, hence its rotational stiffness kt a^2, by ratio^2): a contact
-    network, not a mechanical packing, whose patches mix scales of ratio^2."""
-    base = perturbed_cubic_lattice("face-centred cubic", 3, seed=seed, keep_fraction=0.9)
-    rng = np.random.default_rng(seed)
-    r = base.r.copy()
-    r[rng.random(len(r)) < 0.2] /= ratio
-    return Packing(box=base.box, x=base.x, r=r, contacts=base.contacts, shift=base.shift,
-                   attrs={"kind": "FCC network, radii spread", "radius_ratio": ratio}
-                   ).validate()
-
-
 @pytest.mark.parametrize("ratio", [10.0, 100.0])
 def test_radius_ratio_up_to_100(shared_tmp, ratio):
-    """Radii spanning ``ratio``: every rule holds, the patches' condition numbers are
-    reported, and the pseudo-inverse gives the plain solve's moduli (no patch singular)."""
-    packing = radius_spread_network(ratio)
+    """Small spheres of radius R/ratio in the pockets of an FCC lattice (each held by three
+    nearly coplanar contacts, stability.pocket_packing): every rule holds, the patches'
+    condition numbers are reported and grow with the ratio, and the pseudo-inverse gives the
+    plain solve's moduli (no patch is singular)."""
+    packing = stability.pocket_packing(ratio=ratio, cells=2)
     ratios = [1e-4, 0.5, 1e4]
     plain, meta = study(shared_tmp, packing, ratios, diagnostics=True)
     check_extremes(plain, meta)
@@ -88,6 +76,7 @@ def test_radius_ratio_up_to_100(shared_tmp, ratio):
     conditions = [r["diagnostics"]["condition"]["quantiles"]["max"] for r in plain
                   if r["method"] == "subassembly"]
     assert all(np.isfinite(c) and c > 1 for c in conditions)
+    assert max(conditions) > 1e3 * ratio**2  # measured 2.7e7 (ratio 10) and 4.5e9 (100)
     pairs = {(r["kt_over_kn"], r["order"], r["predictor"]): r for r in pinv
              if r["method"] == "subassembly"}
     for rec in plain:

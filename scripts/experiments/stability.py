@@ -164,6 +164,64 @@ def cusp_packing(nx: int = 16, ny: int = 16, ratio: float = 100.0, fraction: flo
                           "fraction": fraction, "seed": seed}).validate()
 
 
+def pocket_packing(ratio: float = 100.0, cells: int = 3, overlap: float = 0.15,
+                   fraction: float = 0.2, seed: int = 0) -> Packing:
+    """The 3D counterpart of :func:`cusp_packing`: an FCC lattice of spheres (R = 0.5)
+    pressed together until neighbours overlap by ``overlap`` of a diameter, so that every
+    triangle of mutual neighbours bounds a pocket, and small spheres of radius R/``ratio``
+    in a random ``fraction`` of the pockets, each touching the three spheres of its
+    triangle (a two-contact sphere would turn about the line through its contacts, so three
+    is the fewest that hold one with kt > 0). Its contact normals are nearly coplanar (the
+    pocket is shallow: h = sqrt((R + r)^2 - s^2/3) above the triangle, s the spacing), a
+    near-singular patch, and its rotation has the lever arm R/ratio. Contacts are the
+    overlapping pairs (granfem.packing.readers.detect_contacts)."""
+    from granfem.packing.lattice import fcc_lattice
+    from granfem.packing.readers import detect_contacts
+
+    big_r, small_r = 0.5, 0.5 / ratio
+    base = fcc_lattice(cells, cells, cells, big_r)
+    scale = 1.0 - overlap
+    box, x = base.box * scale, base.x * scale
+    spacing = 2.0 * big_r * scale
+    height = np.sqrt((big_r + small_r) ** 2 - spacing**2 / 3.0)
+    offsets = [[] for _ in range(base.n_particles)]  # each sphere's neighbour branches
+    branch = (base.branch() * scale)
+    for (p, q), l in zip(base.contacts, branch):
+        offsets[p].append(l)
+        offsets[q].append(-l)
+    rng = np.random.default_rng(seed)
+    seen, small = set(), []
+    for i, near in enumerate(offsets):
+        near = np.array(near)
+        for a in range(len(near)):
+            for b in range(a + 1, len(near)):
+                if abs(np.linalg.norm(near[a] - near[b]) - spacing) > 1e-9 * spacing:
+                    continue  # not a triangle of mutual neighbours
+                normal = np.cross(near[a], near[b])
+                normal /= np.linalg.norm(normal)
+                for side in (1.0, -1.0):
+                    spot = np.mod(x[i] + (near[a] + near[b]) / 3.0 + side * height * normal,
+                                  box)
+                    key = tuple(np.round(spot / spacing, 6) % np.round(box / spacing, 6))
+                    if key not in seen:
+                        seen.add(key)
+                        small.append(spot)
+    small = np.array(small)[rng.random(len(small)) < fraction]
+    # keep small spheres apart from one another (two in facing pockets would touch)
+    kept = []
+    for spot in small:
+        gaps = [np.linalg.norm((spot - o) - box * np.rint((spot - o) / box)) for o in kept]
+        if all(g > 4 * small_r for g in gaps):
+            kept.append(spot)
+    x = np.vstack([x, np.array(kept).reshape(-1, 3)])
+    r = np.concatenate([base.r, np.full(len(kept), small_r)])
+    contacts, shift, _ = detect_contacts(x, r, box, tol=1e-9)
+    return Packing(box=box, x=x, r=r, contacts=contacts, shift=shift,
+                   attrs={"kind": "FCC lattice with spheres in its pockets",
+                          "radius_ratio": ratio, "overlap": overlap, "fraction": fraction,
+                          "seed": seed}).validate()
+
+
 def run_study(folder: Path, packing, ratios, filtering=True, singular="filter",
               orders=(1, 2), diagnostics=True) -> tuple[list[dict], dict]:
     """granfem.study.run on one network (one process); returns (records, metadata)."""
