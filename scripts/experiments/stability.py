@@ -2,10 +2,10 @@
 isostatic networks cut from the shipped packings with the exact rigidity count, and disks of
 radius ratio up to 100 sitting in the cusps of a lattice (near-singular patches).
 
-``python scripts/experiments/stability.py --out DIR`` runs the extremes study (kt/kn from 0 to 1e4
-on every network, global, mean field and sub-assemblies m = 1, 2 with both predictors; the
-cusp networks also filtered against pseudo-inverse with the patch condition numbers) and
-writes ``stability.json`` and ``stability.md`` under DIR.
+``python scripts/experiments/stability.py --out DIR [--dim 3]`` runs the extremes study
+(kt/kn from 0 to 1e4 on every network, global, mean field and sub-assemblies m = 1, 2 with
+both predictors; the cusp networks, pockets in 3D, also filtered against pseudo-inverse with
+the patch condition numbers) and writes ``stability.json`` and ``stability.md`` under DIR.
 """
 
 from __future__ import annotations
@@ -275,6 +275,23 @@ def rows(label: str, records, meta) -> list[dict]:
     return out
 
 
+def networks_3d() -> list[tuple[str, object, bool]]:
+    """(label, packing or file, filtering) of the extremes study in 3D (tests/data: jammed
+    frictionless spheres made by granfem.generator.minimise)."""
+    from granfem.packing.io import read_packing
+
+    data = ROOT / "tests" / "data"
+    small = read_packing(data / "spheres_N120.h5")
+    return [("spheres N = 300 (z 6.09)", data / "spheres_N300.h5", True),
+            ("spheres N = 2,000 (z 6.11)", ROOT / "inputs" / "packing_spheres_N2000.h5", True),
+            ("N = 120 cut to 6 - 6/N + (kt = 0 rigid)",
+             near_isostatic(small, rotations=False, excess=0.02), False),
+            ("N = 120 cut to 4 - 2/N + (rigid with rotations)",
+             near_isostatic(small, rotations=True, excess=0.05), False)] + [
+            (f"FCC pockets, radius ratio {ratio:g}", pocket_packing(ratio=ratio), True)
+            for ratio in (10.0, 100.0)]
+
+
 def networks() -> list[tuple[str, object, bool]]:
     """(label, packing or file, filtering) of the extremes study."""
     from granfem.packing.io import read_packing
@@ -294,10 +311,12 @@ def networks() -> list[tuple[str, object, bool]]:
     return out
 
 
-def cusp_comparison(folder: Path, ratio: float, ratios=(1e-4, 0.5, 1e4)) -> list[dict]:
-    """Plain patch solves against the pseudo-inverse on the cusp network: per kt/kn and m,
-    the relative difference of the moduli and the patches' condition numbers."""
-    packing = cusp_packing(ratio=ratio)
+def cusp_comparison(folder: Path, ratio: float, ratios=(1e-4, 0.5, 1e4),
+                    dim: int = 2) -> list[dict]:
+    """Plain patch solves against the pseudo-inverse on the cusp network (the pocket network
+    in 3D): per kt/kn and m, the relative difference of the moduli and the patches'
+    condition numbers."""
+    packing = cusp_packing(ratio=ratio) if dim == 2 else pocket_packing(ratio=ratio)
     plain, _ = run_study(folder / "plain", packing, ratios)
     pinv, _ = run_study(folder / "pinv", packing, ratios, filtering=False, singular="pinv")
     other = {(r["kt_over_kn"], r["order"], r["predictor"]): r for r in pinv
@@ -346,16 +365,19 @@ def markdown(table: list[dict], cusps: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python scripts/experiments/stability.py")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--dim", type=int, choices=(2, 3), default=2,
+                    help="the disks' study (2, default) or the spheres' (3)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     table = []
-    for i, (label, packing, filtering) in enumerate(networks()):
+    for i, (label, packing, filtering) in enumerate(networks() if a.dim == 2 else
+                                                     networks_3d()):
         records, meta = run_study(out / f"net{i:02d}", packing, RATIOS, filtering=filtering)
         table += rows(label, records, meta)
     cusps = []
     for ratio in (10.0, 100.0):
-        cusps += cusp_comparison(out / f"cusp{ratio:g}", ratio)
+        cusps += cusp_comparison(out / f"cusp{ratio:g}", ratio, dim=a.dim)
     (out / "stability.json").write_text(json.dumps({"extremes": table, "cusps": cusps},
                                                    indent=1))
     (out / "stability.md").write_text(markdown(table, cusps))
