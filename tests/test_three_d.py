@@ -302,3 +302,35 @@ def test_prestress_3d_refuses_tangential_initial_forces():
     with pytest.raises(InputError, match="ft.*3D"):
         Assembly(build_network(packing, filtering=False), ContactLaw(1.0, 0.3, prestress=True),
                  MPI.COMM_SELF)
+
+
+def test_patch_solves_equal_a_dense_reference():
+    """The order-m sub-assembly of a sphere by hand: the rows of K (Eq. 16) over the nodes
+    fewer than m hops away, found here by breadth-first search, solved densely by numpy
+    with the same affine load; its centre equals the C kernels' field (1e-10)."""
+    network = build_network(perturbed_cubic_lattice("face-centred cubic", 3, seed=4,
+                                                    keep_fraction=0.85))
+    system = Assembly(network, ContactLaw(1.0, 0.5), MPI.COMM_SELF)
+    stiffness = system.stiffness_rows().toarray()
+    width = system.layout.d
+    loadings = ("K", "S12")
+    loads = np.array([system.affine_load_array(network.dim.loadings[n]) for n in loadings])
+    neighbours = [set() for _ in range(network.n_nodes)]
+    for p, q in network.contacts:
+        neighbours[p].add(q)
+        neighbours[q].add(p)
+    for order in (1, 2, 3):
+        fields = predict(system, order, loadings=loadings, kernel="dense").fields
+        for centre in (0, 17, 63):
+            inner, front = {centre}, {centre}
+            for _ in range(order - 1):
+                front = {q for p in front for q in neighbours[p]} - inner
+                inner |= front
+            dofs = np.concatenate([np.arange(width * n, width * n + width) for n in sorted(inner)])
+            where = sorted(inner).index(centre)
+            for k, name in enumerate(loadings):
+                u = np.linalg.solve(stiffness[np.ix_(dofs, dofs)], loads[k][dofs])
+                np.testing.assert_allclose(
+                    fields[name][width * centre:width * centre + width],
+                    u[width * where:width * where + width], rtol=0,
+                    atol=1e-10 * np.abs(u).max())
