@@ -256,6 +256,8 @@ def test_shipped_sphere_packing():
     assert a["coordination_non_rattlers"] > 6.0
     ball = dimension(3).ball_measure(pk.r).sum() / np.prod(pk.box)
     np.testing.assert_allclose(ball, a["solid_fraction"], rtol=1e-12)
+    found, shift, _ = detect_contacts(pk.x, pk.r, pk.box, tol=0)  # the overlapping pairs
+    assert found.tolist() == pk.contacts.tolist() and shift.tolist() == pk.shift.tolist()
 
 
 # -- XDMF in 3D --------------------------------------------------------------------------------
