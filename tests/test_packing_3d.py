@@ -306,3 +306,32 @@ def test_xdmf_fields_of_spheres(shared_tmp):
     assert ft.shape == (pk.n_contacts, 3)
     np.testing.assert_allclose(ft, 1.0 * (stretch - along[:, None] * n), rtol=0, atol=1e-12)
     assert np.abs(ft).max() > 0.1  # the shear loads the tangential springs
+
+
+# -- scene keys for 3D inputs ------------------------------------------------------------------
+
+def test_scene_box_and_tile_per_axis(shared_tmp):
+    """A Yade 'x y z r' file needs packing.box with three lengths; packing.tile takes one
+    count per axis of the packing (a 2-count tile of a 3D packing names packing.tile)."""
+    from mpi4py import MPI
+
+    from granfem.study import load_packing
+
+    lattice = fcc_lattice(2, 2, 2)
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        (shared_tmp / "spheres.txt").write_text("#format x_y_z_r\n" + "".join(
+            f"{x!r}\t{y!r}\t{z!r}\t{r!r}\n" for (x, y, z), r in zip(lattice.x, lattice.r)))
+        for name, tile_counts in (("good", "[1, 2, 1]"), ("bad", "[2, 2]")):
+            (shared_tmp / f"{name}.toml").write_text(
+                f'[packing]\nfile = "spheres.txt"\nbox = {lattice.box.tolist()}\n'
+                f'tile = {tile_counts}\n[analysis]\nmethods = ["mean_field"]\n'
+                f'[output]\ndir = "out_{name}"\n')
+    MPI.COMM_WORLD.Barrier()
+    pk = load_packing(scenes.load(shared_tmp / "good.toml"))
+    assert pk.dim == 3 and pk.n_particles == 2 * lattice.n_particles
+    assert pk.n_contacts == 2 * lattice.n_contacts  # 12 touching neighbours per sphere / 2
+    np.testing.assert_allclose(pk.box, lattice.box * [1, 2, 1], rtol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(pk.branch(), axis=1), 1.0, rtol=1e-12)
+    with pytest.raises(InputError) as info:
+        load_packing(scenes.load(shared_tmp / "bad.toml"))
+    assert info.value.field == "packing.tile" and "3 copy counts" in info.value.expected
