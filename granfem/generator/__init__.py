@@ -11,4 +11,7 @@ threaded kernels and FIRE), the protocol's stages shared by the engines
 pressure search (:mod:`~granfem.generator.search`), checkpoints, the LAMMPS engine, the
 cache, statistics and plots of packings; the entry points and the command line are
 :mod:`~granfem.generator.generate` (``python -m granfem.generator.generate --help``).
+Small random frictionless packings in any dimension (the 3D ones to work with while a 3D
+DEM is built) come from FIRE energy minimisation of soft spheres,
+:mod:`~granfem.generator.minimise` (``python -m granfem.generator.minimise --help``).
 """
