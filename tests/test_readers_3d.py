@@ -191,3 +191,27 @@ def test_bad_3d_files_name_file_and_field(tmp_path, name, make, field, words):
         call()
     assert info.value.field == field and words in info.value.expected, info.value
     assert str(info.value.source).endswith(path.name if not name.startswith("fz") else "local")
+
+
+def test_lammps_dump_of_the_shipped_packing_gives_its_contacts(tmp_path):
+    """The shipped 2,000-sphere packing written as a LAMMPS dump (box origin moved): the
+    contacts detected by overlap are the file's, with the same images and branch vectors."""
+    from pathlib import Path
+
+    from granfem.packing.io import read_packing
+
+    shipped = Path(__file__).resolve().parents[1] / "inputs" / "packing_spheres_N2000.h5"
+    pk = read_packing(shipped)
+    x = pk.x + LO
+    lines = [f"ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n{pk.n_particles}\n"
+             "ITEM: BOX BOUNDS pp pp pp\n"]
+    lines += [f"{LO[a]!r} {LO[a] + pk.box[a]!r}\n" for a in range(3)]
+    lines.append("ITEM: ATOMS id type x y z radius\n")
+    lines += [f"{i + 1} 1 {x[i, 0]!r} {x[i, 1]!r} {x[i, 2]!r} {pk.r[i]!r}\n"
+              for i in range(pk.n_particles)]
+    (tmp_path / "spheres.dump").write_text("".join(lines))
+    dump = read_any(tmp_path / "spheres.dump", tol=0)
+    assert dump.dim == 3 and dump.contacts.tolist() == pk.contacts.tolist()
+    assert dump.shift.tolist() == pk.shift.tolist()
+    np.testing.assert_allclose(dump.branch(), pk.branch(), rtol=0, atol=ATOL)
+    np.testing.assert_allclose(-dump.extra["gap"], pk.extra["fn"], rtol=0, atol=ATOL)  # kn = 1
