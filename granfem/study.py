@@ -211,7 +211,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
         packing = load_packing(scene, comm)
     with phases("filter"):
         result = filter_contacts(packing.n_particles, packing.contacts,
-                                 enabled=scene["packing"]["filter"])
+                                 of_packing(packing), enabled=scene["packing"]["filter"])
     with phases("network"):
         network = agreed(comm, model_network, packing, result)
         pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")

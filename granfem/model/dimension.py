@@ -139,6 +139,13 @@ class Dimension:
         return 1 + (self.d - 1 if rotations else 0)
 
     @property
+    def holding_contacts(self) -> int:
+        """The fewest contacts that hold a particle whose neighbours are fixed: d, with or
+        without k_t (d normals span the translations; d contact points fix a rigid body,
+        fewer leave it turning about their span: docs/filtering_3d.md). Section 4's filter."""
+        return self.d
+
+    @property
     def particles(self) -> str:
         """What the particles are called: disks in 2D, spheres in 3D."""
         return _PARTICLES[self.d]
