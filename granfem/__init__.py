@@ -1,4 +1,4 @@
-"""granfem: elastic moduli of two-dimensional granular packings from their contact networks.
+"""granfem: elastic moduli of granular packings (disks, spheres) from their contact networks.
 
 Implements Kruyt, Agnolin, Luding & Rothenburg, "Micromechanical study of elastic moduli of
 loose granular materials" (JMPS). The layout follows the computation:
@@ -10,7 +10,8 @@ ones, and no modules import each other round a cycle (tests/test_layout.py check
 lists the breaches still to fix):
 
     errors, keys, timing,      errors naming the input, a scene key's declaration, phases of
-    native                     a run, the C kernels
+    native, dimension          a run, the C kernels, the dimension as data (what d means for
+                               nodes, loadings, elements and moduli: every layer asks it)
     packing                    packings as data: files, readers, filtering, tiling, lattices
     model                      elements, the network, loadings, Section 4's residual
     solvers                    the global solve (PETSc), the sub-assemblies, thread counts

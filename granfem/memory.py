@@ -93,7 +93,7 @@ def patch_nodes(order: int, n_particles: int) -> int:
 def estimate(n: int, m: int, methods, orders=(), exact: bool = False, ranks: int = 1,
              read_bytes: float | None = None, *, dofs_per_node: int) -> Estimate:
     """Bytes per rank of a run on ``n`` particles and ``m`` contacts (after tiling), whose
-    nodes have ``dofs_per_node`` DOFs (granfem.model.dimension)."""
+    nodes have ``dofs_per_node`` DOFs (granfem.dimension)."""
     rows = float(n) + float(m)
     parts = {"start-up": BASE_BYTES,
              "packing and network": READ_BYTES_PER_ROW * rows if read_bytes is None

@@ -1,7 +1,7 @@
 """Macroscopic stress, energy and elastic moduli from a particle field (Section 2, Eqs. 2-21).
 
 The loadings are those of Eq. 18 and the relations between stress, energy and moduli
-those of the network's dimension (granfem.model.dimension). Stress-based moduli use Eq. 2
+those of the network's dimension (granfem.dimension). Stress-based moduli use Eq. 2
 with Eq. 19; energy-based ones the energy density of Eq. 5 with Pi = M eps_ij eps_ij
 (Eq. 9; eps_ij eps_ij = 2 for both Eq. 18 loadings in 2D). A field may carry any subset of
 the loadings: K alone gives the bulk modulus, G alone the shear modulus, all of them (K, G
@@ -17,14 +17,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 from mpi4py import MPI
 
-from granfem.model.dimension import Dimension
+from granfem.dimension import Dimension
 from granfem.model.element import contact_forces
 
 
 @dataclass(frozen=True)
 class Moduli:
     """Bulk and shear moduli and the Young's modulus and Poisson ratio of Eq. 20 in the
-    dimension ``dim`` (granfem.model.dimension; None where the loading was not solved: Y
+    dimension ``dim`` (granfem.dimension; None where the loading was not solved: Y
     and nu need both, and the dimension)."""
 
     K: float | None
@@ -70,7 +70,7 @@ def energy_density(system, delta: np.ndarray) -> float:
 
 def bulk_shear_from_stress(sigma: dict, dim) -> Moduli:
     """Eq. 19 for the loadings of Eq. 18 with alpha_mag = 1 (those of ``sigma``); G the mean
-    over the dimension's shear loadings (granfem.model.dimension.Dimension.shear_modulus)."""
+    over the dimension's shear loadings (granfem.dimension.Dimension.shear_modulus)."""
     shear = all(name in sigma for name in dim.shear_loadings)
     return Moduli(K=dim.bulk_from_stress(sigma["K"]) if "K" in sigma else None,
                   G=dim.shear_modulus(sigma=sigma) if shear else None, dim=dim)
@@ -85,14 +85,14 @@ def bulk_shear_from_energy(energy: dict, dim) -> Moduli:
 
 def isotropic_projection(c_voigt: np.ndarray, dim):
     """Nearest isotropic tensor (K, G) and the relative distance to it (Mandel form,
-    granfem.model.dimension.Dimension.isotropic_projection)."""
+    granfem.dimension.Dimension.isotropic_projection)."""
     bulk, shear, anisotropy = dim.isotropic_projection(c_voigt)
     return Moduli(K=bulk, G=shear, dim=dim), anisotropy
 
 
 def uniform_strain_isotropic(network, kn: float, kt: float) -> Moduli:
     """Eq. 21: K/kn = c_A <l^2>/4, G/kn = c_A (1 + kt/kn) <l^2>/8, c_A = contacts per area
-    (its d-dimensional Voigt form: granfem.model.dimension)."""
+    (its d-dimensional Voigt form: granfem.dimension)."""
     c_a = network.n_contacts / network.area
     mean_l2 = float(np.mean(network.length**2)) if network.n_contacts else 0.0
     bulk, shear = network.dim.uniform_strain(c_a, mean_l2, kn, kt)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from granfem.dimension import PLANE, dimension
 from granfem.errors import InputError
 from granfem.memory import (
     CONTACTS_PER_PARTICLE,
@@ -23,12 +24,11 @@ from granfem.memory import (
     patch_nodes,
     refuse_if_too_big,
 )
-from granfem.model.dimension import PLANE, dimension
 
 
 def max_dofs_per_node(d: int) -> int:
     """The DOFs of a node with rotations (k_t > 0) in dimension ``d``: the patch buffers'
-    size (granfem.model.dimension)."""
+    size (granfem.dimension)."""
     return dimension(d).dofs_per_node(rotations=True)
 
 

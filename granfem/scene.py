@@ -16,10 +16,10 @@ import re
 import tomllib
 from pathlib import Path
 
+from granfem.dimension import QUANTITIES, SUPPORTED
 from granfem.errors import InputError
 from granfem.keys import Key
 from granfem.methods import registry
-from granfem.model.dimension import QUANTITIES, SUPPORTED
 from granfem.model.element import LEVER_ARMS
 
 SCHEMA: dict[str, dict[str, Key]] = {

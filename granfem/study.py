@@ -26,9 +26,9 @@ from mpi4py import MPI
 import granfem
 from granfem import resources
 from granfem import scene as scenes
+from granfem.dimension import of_packing
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy, computes_exact, registry
-from granfem.model.dimension import of_packing
 from granfem.model.network import network_of
 from granfem.output import folder, manifest
 from granfem.output.manifest import atomic_write

@@ -26,7 +26,7 @@ petsc4py.init(sys.argv[:1])
 from mpi4py import MPI  # noqa: E402
 from petsc4py import PETSc  # noqa: E402
 
-from granfem.model.dimension import dimension  # noqa: E402
+from granfem.dimension import dimension  # noqa: E402
 from granfem.model.network import build_network  # noqa: E402
 from granfem.moduli import evaluate  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402

@@ -1,10 +1,10 @@
-"""The dimension as data (granfem.model.dimension): the tables of d = 2 and d = 3, the moduli
+"""The dimension as data (granfem.dimension): the tables of d = 2 and d = 3, the moduli
 relations that must reproduce Eqs. 18-19 in 2D, and the contact frames of 3D."""
 
 import numpy as np
 import pytest
 
-from granfem.model.dimension import SUPPORTED, dimension
+from granfem.dimension import SUPPORTED, dimension
 from granfem.model.network import build_network
 from granfem.packing.lattice import perturbed_lattice, simple_cubic_lattice
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from granfem.model.dimension import dimension
+from granfem.dimension import dimension
 from granfem.model.element import element_matrices, lever_arms
 
 PLANE = dimension(2)  # the paper's element (the tests of d = 2)

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
+from granfem.dimension import dimension, of_packing
 from granfem.model import rigidity
-from granfem.model.dimension import dimension, of_packing
 from granfem.model.element import LEVER_ARMS, lever_arms
 from granfem.model.network import build_network, network_of
 from granfem.packing.filtering import CRITERIA, filter_contacts, removed_clusters
@@ -80,7 +80,7 @@ class Configuration:
                                         held=~np.array(self.free))
 
     def kinematics(self, rotations: bool, lever_arm: str):
-        """The element's rows (granfem.model.dimension) of every contact."""
+        """The element's rows (granfem.dimension) of every contact."""
         dim, x, r = dimension(self.d), np.array(self.x), np.array(self.r)
         p, q = np.array(self.contacts, dtype=np.int64).reshape(-1, 2).T
         normal, tangent, length = dim.contact_frames(x[q] - x[p])
@@ -344,7 +344,7 @@ def test_removed_clusters_are_mechanisms_on_diluted_lattices(kind, keep, seed):
     assert sum(result.removed_particles.values()) == np.sum(result.removed_by >= 0)
 
 
-SHIPPED_2D = sorted(p.name for p in (ROOT / "inputs").glob("packing_*.h5"))
+SHIPPED_2D = sorted(p.name for p in (ROOT / "inputs").glob("packing_G*.h5"))  # the disks
 
 
 @pytest.mark.parametrize("name", SHIPPED_2D)

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from granfem.dimension import dimension
 from granfem.generator.generate import (
     contact_distribution,
     generate,
@@ -15,7 +16,6 @@ from granfem.generator.generate import (
     stored_contact_forces,
 )
 from granfem.generator.protocol import generator_versions
-from granfem.model.dimension import dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import read_packing

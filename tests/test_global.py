@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from granfem.model.dimension import dimension
+from granfem.dimension import dimension
 from granfem.model.network import build_network
 from granfem.moduli import evaluate, uniform_strain_isotropic
 from granfem.packing.io import Packing

@@ -43,7 +43,7 @@ def test_the_boundary_list_is_not_stale():
 # import each other round a cycle. A module in no layer fails: a new package takes a place.
 LAYERS = (
     ("foundation", ("granfem", "granfem.errors", "granfem.keys", "granfem.memory", "granfem.timing",
-                    "granfem.native")),
+                    "granfem.native", "granfem.dimension")),
     ("packing", ("granfem.packing",)),      # packings as data
     ("model", ("granfem.model",)),
     ("solvers", ("granfem.solvers",)),

@@ -14,8 +14,8 @@ import pytest
 
 from granfem import memory, resources
 from granfem import scene as scenes
+from granfem.dimension import dimension
 from granfem.errors import InputError
-from granfem.model.dimension import dimension
 from granfem.model.neighbourhood import adjacency
 from granfem.model.network import network_of
 from granfem.packing.filtering import filter_contacts

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from granfem import scene as scenes
+from granfem.dimension import dimension
 from granfem.errors import InputError
 from granfem.generator.minimise import MinimiseParams, make_packing, non_rattlers
-from granfem.model.dimension import dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.io import Packing, read_packing, write_packing
 from granfem.packing.lattice import fcc_lattice, perturbed_cubic_lattice, perturbed_lattice

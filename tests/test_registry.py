@@ -142,7 +142,7 @@ def test_the_builtin_methods_and_their_columns():
 
 
 def test_allowed_values_are_those_of_the_code_that_uses_them():
-    from granfem.model.dimension import QUANTITIES
+    from granfem.dimension import QUANTITIES
     from granfem.model.element import LEVER_ARMS
     from granfem.solvers.subassembly import SINGULAR, STIFFNESS
 

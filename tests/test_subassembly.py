@@ -12,7 +12,7 @@ import pytest
 from mpi4py import MPI
 
 from granfem import scene as scenes
-from granfem.model.dimension import dimension
+from granfem.dimension import dimension
 from granfem.model.neighbourhood import adjacency, hop_sets
 from granfem.model.network import Network, build_network
 from granfem.moduli import evaluate

@@ -24,6 +24,7 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
+from granfem.dimension import PLANE
 from granfem.generator.dem_forces import _forces
 from granfem.generator.dem_parallel import blocks, forces_blocked, kick_fire_blocked, move_blocked
 from granfem.generator.equilibrium_kernels import residual_parts, section4_residual
@@ -35,7 +36,6 @@ from granfem.generator.fire import (
     fire_update,
     fire_velocities,
 )
-from granfem.model.dimension import PLANE
 from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import _wrap, _wrap_one, drift, neighbour_pairs
 from granfem.solvers.threads import numba_threads

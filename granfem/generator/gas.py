@@ -8,8 +8,8 @@ import math
 import numpy as np
 from numba import njit
 
+from granfem.dimension import PLANE
 from granfem.generator.params import GenerationError
-from granfem.model.dimension import PLANE
 
 D = PLANE  # a gas of disks: positions (n, D)
 

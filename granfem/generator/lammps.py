@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from granfem.dimension import PLANE, dimension
 from granfem.generator.params import GenerationError
-from granfem.model.dimension import PLANE, dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.neighbours import neighbour_pairs
 

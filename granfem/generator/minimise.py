@@ -40,9 +40,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from granfem.dimension import dimension
 from granfem.generator.fire import FireAction, FireParams, fire_state, fire_update
 from granfem.generator.gas import lognormal_radii
-from granfem.model.dimension import dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.io import Packing, tangential_force_shape, write_packing
 from granfem.packing.neighbours import periodic_pairs

@@ -15,9 +15,9 @@ import llvmlite
 import numba
 import numpy as np
 
+from granfem.dimension import dimension
 from granfem.generator.params import PROTOCOL_VERSION, GenerationError
 from granfem.generator.statistics import packing_statistics
-from granfem.model.dimension import dimension
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
 from granfem.solvers.threads import threading_metadata

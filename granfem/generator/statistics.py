@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from granfem.model.dimension import PLANE, dimension
+from granfem.dimension import PLANE, dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing

@@ -2,7 +2,7 @@
 
 A contact c = (p, q) joins a tail particle p and a head particle q, with branch vector
 l = X^q - X^p and normal n = l/|l|. With the generalised displacements W of its two nodes
-(Eq. 12: [u^p, w^p, u^q, w^q], the DOFs of granfem.model.dimension) the relative displacement
+(Eq. 12: [u^p, w^p, u^q, w^q], the DOFs of granfem.dimension) the relative displacement
 at the contact (Eq. 3) in contact coordinates is Delta_local = B W, B the kinematic rows of
 the dimension (in 2D, W = [u_1^p, u_2^p, w^p, u_1^q, u_2^q, w^q] and
 
@@ -22,7 +22,7 @@ Lever arms (``lever_arm``):
   a^p = R^p |l| / (R^p + R^q); then a^p + a^q = |l| and rigid rotation is a null mode.
 
 With k_t = 0 the rotations drop out: the element has only the translations of each particle
-and B = [-n, n] (granfem.model.dimension.Dimension.kinematic_matrix).
+and B = [-n, n] (granfem.dimension.Dimension.kinematic_matrix).
 """
 
 from __future__ import annotations

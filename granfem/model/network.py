@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from granfem.dimension import Dimension, dimension, of_packing
 from granfem.errors import InputError
-from granfem.model.dimension import Dimension, dimension, of_packing
 from granfem.model.element import lever_arms
 from granfem.packing.filtering import FilterResult, filter_contacts
 from granfem.packing.io import Packing
@@ -39,14 +39,14 @@ class Network:
     contact_id: np.ndarray  # (M,) index of each kept contact in the packing's contact list
     branch: np.ndarray     # (M, d) l = X^q - X^p, with the periodic image
     normal: np.ndarray     # (M, d)
-    tangent: np.ndarray    # (M, d - 1, d) tangents t_k (granfem.model.dimension frame)
+    tangent: np.ndarray    # (M, d - 1, d) tangents t_k (granfem.dimension frame)
     length: np.ndarray     # (M,)
     radius: np.ndarray     # (n_nodes,)
     position: np.ndarray   # (n_nodes, d) centres wrapped into [0, box)
 
     @property
     def dim(self) -> Dimension:
-        """The dimension (granfem.model.dimension): d = x.shape[1] of the centres."""
+        """The dimension (granfem.dimension): d = x.shape[1] of the centres."""
         return dimension(self.position.shape[1])
 
     @property
@@ -83,7 +83,7 @@ class Network:
     def maxwell_floppy_modes(self, rotations: bool) -> int:
         """Maxwell's lower bound on the floppy modes of the network with one particle's
         translations pinned: degrees of freedom less the d pinned translations less the
-        constraints (one per contact with k_t = 0, d with k_t > 0: granfem.model.dimension).
+        constraints (one per contact with k_t = 0, d with k_t > 0: granfem.dimension).
         Exact when the network carries no state of self-stress (checked against the dense
         null space in tests/test_extremes.py)."""
         dim = self.dim

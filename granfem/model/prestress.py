@@ -47,7 +47,7 @@ from granfem.errors import InputError
 def initial_forces(network, kn: float, rotations: bool) -> tuple[np.ndarray, np.ndarray, str]:
     """(fn, ft, source) for every contact of ``network``: the file's forces if it has them,
     else fn = kn (R^p + R^q - |l|) and ft = 0; ft (M, d - 1) in frame components
-    (granfem.model.dimension.Dimension.tangential_components), 0 without rotations."""
+    (granfem.dimension.Dimension.tangential_components), 0 without rotations."""
     extra = network.packing.extra
     if "fn" in extra:
         fn = np.asarray(extra["fn"], dtype=float)[network.contact_id]
@@ -88,7 +88,7 @@ def frame_matrix(fn, ft, length) -> np.ndarray:
 def geometric_rows(dim, normal, tangent, fn, ft, length, rotations: bool):
     """Rows G (M, d, 2 ends x dofs) and weights w (M, d) with K_g = sum_r w_r G_r^T G_r on
     the element DOFs [u^p, (w^p), u^q, (w^q)] of the dimension ``dim``
-    (granfem.model.dimension), and Q (M, d, d): the rows are Q^T [r_n; r_t...]."""
+    (granfem.dimension), and Q (M, d, d): the rows are Q^T [r_n; r_t...]."""
     weights, q = np.linalg.eigh(frame_matrix(fn, ft, length))
     width, u = dim.dofs_per_node(rotations), dim.translation
     frame = dim.frame(normal, tangent)

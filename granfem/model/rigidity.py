@@ -89,7 +89,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from granfem.model.dimension import dimension
+from granfem.dimension import dimension
 
 # the trivial motions l of a subnetwork: its translations if it winds round the torus, also
 # its rotations if it is finite (balanced): Dimension.translations and .rigid_motions
@@ -377,7 +377,7 @@ def pebble_game(n_vertices: int, ends, gains, pebbles_per_vertex: int,
                 pairs: bool = False) -> np.ndarray:
     """Independent edges of a periodic gain graph under the fixed-torus count (module
     docstring): a bool mask over the edges, ``k = pebbles_per_vertex`` (the translations of
-    a node for bars, all its DOFs for bodies: granfem.model.dimension). ``ends`` (m, 2) are
+    a node for bars, all its DOFs for bodies: granfem.dimension). ``ends`` (m, 2) are
     vertex pairs (no loops), ``gains`` (m, d) the integer periodic image of the head (branch
     vector l = X^q + gain * box - X^p); d must be one whose generic count the pebble game
     decides (Dimension.pebble_game). Its sum is the rank. ``pairs``: edges 2i, 2i + 1 (a
@@ -423,7 +423,7 @@ def periodic_gains(network) -> np.ndarray:
 def count(network, rotations: bool) -> RigidityCount:
     """The exact generic count of a network: bars (``rotations`` False: k_t = 0, a node's
     translations, one constraint per contact) or pinned bodies (True: k_t > 0, all its
-    DOFs, the constraints of a contact's B rows: granfem.model.dimension)."""
+    DOFs, the constraints of a contact's B rows: granfem.dimension)."""
     dim = network.dim
     k, per = dim.dofs_per_node(rotations), dim.constraints_per_contact(rotations)
     # a random order (seeded: the count does not depend on it, the time does): rigid regions

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from granfem.model.dimension import Dimension
+from granfem.dimension import Dimension
 
 CRITERIA = ("min_two_contacts", "no_two_contact_chains", "three_contact_stability")
 
@@ -65,7 +65,7 @@ def degree(n_particles: int, contacts: np.ndarray, keep: np.ndarray) -> np.ndarr
 
 def filter_contacts(n_particles: int, contacts: np.ndarray, dim: Dimension,
                     enabled: bool = True) -> FilterResult:
-    """Apply the Section 4 criteria in the dimension ``dim`` (granfem.model.dimension) to a
+    """Apply the Section 4 criteria in the dimension ``dim`` (granfem.dimension) to a
     contact list; with ``enabled=False`` only count rattlers. The degrees are kept up to
     date as contacts are dropped (each pass costs one sweep over the contacts, not several)."""
     contacts = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)

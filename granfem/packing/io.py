@@ -43,29 +43,24 @@ from pathlib import Path
 
 import numpy as np
 
+from granfem.dimension import PLANE, SPACE, SUPPORTED, dimension
 from granfem.errors import InputError
 
 REQUIRED = ("box", "x", "r", "contacts", "shift")
 MAX_BRANCH_OVER_RADII = 1.5  # |l| <= 1.5 (r_p + r_q): longer is not a contact
 FT_NORMAL_TOL = 1e-6  # 3D ft: |ft . n| <= this x (|fn| + |ft|), else ft is not tangential
-# The dimensions the file format holds (granfem.model.dimension says which the model runs;
-# this layer sits below it): disks in the plane, spheres in space. PLANE is also the
-# dimension of a format whose columns do not say (an 'x y r' text file without a header).
-PLANE = 2
-SPACE = 3
-DIMENSIONS = (PLANE, SPACE)
-PARTICLE = {PLANE: "disk", SPACE: "sphere"}  # what a particle is called in messages
+DIMENSIONS = SUPPORTED  # the dimensions the format holds (granfem.dimension): disks, spheres
 
 
 def _dimension_text(shape) -> str:
-    return (f"shape (N, d) with d in {DIMENSIONS} ({PARTICLE[PLANE]}s or {PARTICLE[SPACE]}s), "
+    return (f"shape (N, d) with d in {DIMENSIONS} ({dimension(PLANE).particles} or "
+            f"{dimension(SPACE).particles}), "
             f"got {tuple(shape)}")
 
 
 def tangential_force_shape(m: int, d: int) -> tuple:
-    """The shape of ``ft`` for M contacts in d dimensions: one tangent direction in the
-    plane (a scalar along t, (M,)), a Cartesian vector (M, d) in space."""
-    return (m,) if d == PLANE else (m, d)
+    """The shape of ``ft`` for M contacts in d dimensions (granfem.dimension)."""
+    return dimension(d).tangential_force_shape(m)
 
 
 @dataclass
@@ -259,7 +254,7 @@ def _few(indices, shown=5) -> str:
 
 def _check_geometry(src, x, r, box):
     """No particle wider than the periodic box; no two particles with the same centre."""
-    name = PARTICLE.get(x.shape[1], "particle")
+    name = dimension(x.shape[1]).particle if x.shape[1] in DIMENSIONS else "particle"
     wide = np.flatnonzero(2 * r > box.min())
     if wide.size:
         raise InputError(src, "r", f"{name}s narrower than the box ({box.tolist()}), but "

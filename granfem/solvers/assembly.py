@@ -2,7 +2,7 @@
 mpi4py; no PETSc).
 
 Particles are nodes with ``layout.d`` DOFs each (the network's dimension says which:
-granfem.model.dimension; u_1, u_2, w in 2D with rotations, u_1, u_2 when k_t = 0), numbered
+granfem.dimension; u_1, u_2, w in 2D with rotations, u_1, u_2 when k_t = 0), numbered
 dof = d * node + k. Rank r owns a contiguous range of nodes (the network's nodes are in
 Morton order, so that range is a compact region) and computes only the rows of the DOFs it
 owns, with global indices, from the contacts that touch them.
@@ -153,7 +153,7 @@ class Assembly:
 
     # -- element algebra on a subset of contacts ---------------------------------------
     def kinematics(self, contacts: np.ndarray) -> np.ndarray:
-        """B matrices (granfem.model.dimension.Dimension.kinematic_matrix) of ``contacts``."""
+        """B matrices (granfem.dimension.Dimension.kinematic_matrix) of ``contacts``."""
         nw = self.network
         return self.dim.kinematic_matrix(nw.normal[contacts], nw.tangent[contacts],
                                          self.arm[contacts], self.law.rotations)

@@ -2,7 +2,7 @@
 periodic affine deformation (Eq. 16 over the whole assembly, every particle inner).
 
 Rigid modes: the fluctuation system is singular by the d rigid translations of the
-periodic assembly (granfem.model.dimension). One particle's translations are pinned (its
+periodic assembly (granfem.dimension). One particle's translations are pinned (its
 rows and columns replaced by the identity, scaled by K's mean diagonal) because that works
 with any KSP, direct or iterative, and costs nothing; the solution is then shifted to zero
 mean translation (Eq. 10: fluctuations average to zero), which changes no relative

@@ -33,13 +33,13 @@ import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 import scipy.sparse.linalg as spla  # noqa: E402
 
+from granfem.dimension import dimension  # noqa: E402
 from granfem.generator import search  # noqa: E402
 from granfem.generator.dem import DEM  # noqa: E402
 from granfem.generator.gas import initial_gas  # noqa: E402
 from granfem.generator.params import resolve_params  # noqa: E402
 from granfem.generator.protocol import make_dem  # noqa: E402
 from granfem.generator.stages import compress, to_packing  # noqa: E402
-from granfem.model.dimension import dimension  # noqa: E402
 from granfem.model.prestress import frame_matrix  # noqa: E402
 from granfem.packing.io import read_packing  # noqa: E402
 

@@ -49,7 +49,7 @@ def near_isostatic(packing: Packing, rotations: bool, excess: float, seed: int =
 
 def independent_contacts_by_rank(network, order, rotations: bool, block: int = 64,
                                  rtol: float = 1e-9) -> np.ndarray:
-    """Contacts (in ``order``) whose kinematic rows (granfem.model.dimension) add to the rank
+    """Contacts (in ``order``) whose kinematic rows (granfem.dimension) add to the rank
     of those taken before: first those all of whose rows are independent, then those that
     still add one. Each contact's rows are orthogonalised (twice, for stability) against an
     orthonormal basis of the rows taken so far, by blocks of ``block`` contacts against the

@@ -45,6 +45,7 @@ import numpy as np
 from granfem.errors import InputError
 
 SUPPORTED = (2, 3)        # dimensions whose element maps are written
+SPACE = 3                 # spheres
 PLANE = 2                 # disks: the dimension of the formats that carry no array shapes
                           # ('x y r' text, LAMMPS dumps as read today, [packing.generate])
 QUANTITIES = ("K", "G", "tensor")
@@ -79,7 +80,7 @@ _PEBBLE_GAME = (2,)
 # a model choice not yet made, docs/three_d.md)
 _TANGENTIAL_PRESTRESS = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
 _UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
-_PARTICLES = {2: "disks", 3: "spheres"}
+_PARTICLE = {2: "disk", 3: "sphere"}
 
 
 @dataclass(frozen=True)
@@ -146,9 +147,18 @@ class Dimension:
         return self.d
 
     @property
+    def particle(self) -> str:
+        """What a particle is called: a disk in 2D, a sphere in 3D."""
+        return _PARTICLE[self.d]
+
+    @property
     def particles(self) -> str:
-        """What the particles are called: disks in 2D, spheres in 3D."""
-        return _PARTICLES[self.d]
+        return self.particle + "s"
+
+    def tangential_force_shape(self, m: int) -> tuple:
+        """The shape of a packing's ``ft`` for M contacts: one tangent direction in the
+        plane (a scalar along t, (M,)), a Cartesian vector (M, d) in space."""
+        return (m,) if self.d - 1 == 1 else (m, self.d)
 
     def ball_measure(self, radius) -> np.ndarray:
         """Area of a disk (d = 2) or volume of a sphere (d = 3) of each radius."""
