@@ -43,8 +43,8 @@ def networks(seeds: int):
 
 def examine(label, packing) -> dict:
     """The filter's removals, each cluster's own modes and the counts before and after."""
+    from granfem.dimension import of_packing
     from granfem.model import rigidity
-    from granfem.model.dimension import of_packing
     from granfem.model.network import build_network, network_of
     from granfem.packing.filtering import filter_contacts, removed_clusters
 
