@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from granfem.dimension import SPACE
 from granfem.packing.io import Packing
 
 
@@ -52,8 +53,8 @@ def perturbed_lattice(nx: int, ny: int, seed: int = 0, jitter: float = 0.1,
 
 # unit-cell sites and nearest-neighbour offsets (in cells) of the cubic lattices
 _CUBIC = {
-    "simple cubic": (np.zeros((1, 3)),
-                     np.eye(3)),
+    "simple cubic": (np.zeros((1, SPACE)),
+                     np.eye(SPACE)),
     "face-centred cubic": (np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.5, 0.0, 0.5],
                                      [0.0, 0.5, 0.5]]),
                            np.array([[0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.0, 0.5],
@@ -68,9 +69,10 @@ def cubic_lattice(kind: str, nx: int, ny: int, nz: int, radius: float = 0.5) -> 
     sites, offsets = _CUBIC[kind]
     cell = 2.0 * radius / np.linalg.norm(offsets[0])
     cells = np.array([nx, ny, nz])
-    grid = np.array(np.meshgrid(*[np.arange(n) for n in cells], indexing="ij")).reshape(3, -1).T
+    grid = np.array(np.meshgrid(*[np.arange(n) for n in cells], indexing="ij")).reshape(
+        SPACE, -1).T
     # particle (cell c, site s) at (c + sites[s]) cell; numbered cell-major
-    position = (grid[:, None, :] + sites[None, :, :]).reshape(-1, 3)
+    position = (grid[:, None, :] + sites[None, :, :]).reshape(-1, SPACE)
     key = {tuple(np.round(2 * p).astype(int)): i for i, p in enumerate(position)}
     pairs, shifts = [], []
     for offset in offsets:

@@ -19,7 +19,7 @@ from numba import njit
 
 @njit(cache=True, inline="always")
 def _wrap_one(x, i, box):
-    for a in range(2):
+    for a in range(x.shape[1]):
         if x[i, a] < 0.0 or x[i, a] >= box[a]:
             x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
             if x[i, a] >= box[a]:
