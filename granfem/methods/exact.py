@@ -66,6 +66,12 @@ def residual_status(solution, tol, log, label) -> dict:
     return status
 
 
+def exact_count_text(count) -> str:
+    """The exact count in a warning: the number, or why there is none (granfem.model.rigidity:
+    the numerical rank of a 3D network above RANK_DOFS_LIMIT DOFs is not computed)."""
+    return str(count) if count is not None else "not computed (network above the dense rank's size)"
+
+
 def pivot_warning(label, negative_pivots: int, prestressed: bool) -> str:
     """What negative pivots of the pinned global matrix (MUMPS INFOG(12)) mean. With
     contact.prestress the geometric stiffness of the initial forces can make the matrix
@@ -104,7 +110,8 @@ def solve(study) -> Exact:
     response = study.evaluate(solution.fields)
     moduli_s = time.perf_counter() - t0
     maxwell = study.network.maxwell_floppy_modes(study.law.rotations)
-    # the exact generic count (granfem.model.rigidity, numba): where a mechanism shows
+    # the exact count (granfem.model.rigidity: the pebble game's generic count in the plane,
+    # the numerical rank in 3D up to its size limit, else None): where a mechanism shows
     # (null pivots, or Maxwell's count > 0) or analysis.diagnostics asks for it
     exact_floppy = None
     if solution.floppy_modes or maxwell or an["diagnostics"]:
@@ -119,7 +126,7 @@ def solve(study) -> Exact:
         log.warn(f"kt/kn = {label}: the network is a mechanism: MUMPS found "
                  f"{solution.floppy_modes} null pivots in the pinned global matrix (a "
                  f"threshold-based estimate, often low); Maxwell's count gives at least "
-                 f"{maxwell} floppy modes, the exact (generic) count {exact_floppy}")
+                 f"{maxwell} floppy modes, the exact count {exact_count_text(exact_floppy)}")
     moduli = {p: clip_mechanism(predicted(response, p), study.reference) for p in PREDICTORS}
     t0 = time.perf_counter()
     with study.phases("solves"):
