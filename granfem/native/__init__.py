@@ -60,6 +60,11 @@ def library() -> ctypes.CDLL:
                                   INT, DOUBLE, F64, I64, I64, F64, F64, INT]
     lib.patch_matrix.restype = None
     lib.patch_matrix.argtypes = [I64, I64, INT, INT, I32, I32, F64, INT, F64]
+    lib.factor_patches.restype = None
+    lib.factor_patches.argtypes = [INT, I64, I64, I64, INT, INT, I32, I32, F64, INT, INT,
+                                   DOUBLE, I64, F64, I64, I64]
+    lib.apply_patches.restype = None
+    lib.apply_patches.argtypes = [INT, I64, I64, INT, INT, INT, I64, F64, I64, F64, F64, F64]
     lib.cholesky_upper.restype = ctypes.c_int
     lib.cholesky_upper.argtypes = [F64, INT]
     return lib

@@ -317,3 +317,178 @@ void patch_matrix(const int64_t *ptr, const int64_t *nodes, int64_t d, int64_t n
     gather(s, k, d, nodes, where, a_ptr, a_idx, a_val, rhs, 1, n_union * d, a, b);
     free(where); free(b); free(rhs);
 }
+
+/* ---------------------------------------------------------------------------------------
+ * Factorise once, apply many: the order-m patches as an overlapping Schwarz operator
+ * (granfem.solvers.schwarz, docs/refined.md). factor_patches stores, per patch i at
+ * store[offsets[i]]:
+ *  - SCHWARZ_ADDITIVE: the n(n+1)/2 entries of a packed row-major upper triangle (row r
+ *    holds columns r..n-1): the Cholesky factor U of the patch matrix A (status
+ *    ST_CHOLESKY), or the pseudo-inverse A^+ itself (ST_FALLBACK, ST_FLOATING, ST_PINV;
+ *    eigenvalues |lambda| <= rcond max|lambda| discarded), as solve_patches decides;
+ *  - SCHWARZ_RESTRICTED: the centre's d rows of A^-1 (or A^+), d x n row-major: all the
+ *    sub-assembly prediction keeps of a patch solve.
+ * Patch positions are those of gather (reverse BFS order, the centre last).
+ */
+enum { SCHWARZ_ADDITIVE = 0, SCHWARZ_RESTRICTED = 1 };
+
+static int64_t packed_at(int64_t n, int64_t r) { return r * n - r * (r - 1) / 2; }
+
+/* x = A^-1 y in place, A = U^T U, U packed row-major upper. */
+static void packed_cholesky_solve(const double *u, int64_t n, double *y)
+{
+    for (int64_t i = 0; i < n; i++) {  /* U^T t = y: column i of U^T is row i of U */
+        const double *ui = u + packed_at(n, i);
+        y[i] /= ui[0];
+        double yi = y[i];
+        for (int64_t j = i + 1; j < n; j++) y[j] -= ui[j - i] * yi;
+    }
+    for (int64_t i = n - 1; i >= 0; i--) {  /* U x = t */
+        const double *ui = u + packed_at(n, i);
+        double acc = y[i];
+        for (int64_t j = i + 1; j < n; j++) acc -= ui[j - i] * y[j];
+        y[i] = acc / ui[0];
+    }
+}
+
+/* x = P y for the symmetric P stored packed upper. */
+static void packed_symmetric_product(const double *p, int64_t n, const double *y, double *x)
+{
+    for (int64_t i = 0; i < n; i++) x[i] = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        const double *pi = p + packed_at(n, i);
+        double acc = pi[0] * y[i], yi = y[i];
+        for (int64_t j = i + 1; j < n; j++) {
+            acc += pi[j - i] * y[j];
+            x[j] += pi[j - i] * yi;
+        }
+        x[i] += acc;
+    }
+}
+
+/* The pseudo-inverse (entries (r, s) for rows r0 <= r < n, all s) from the eigenvectors in
+ * a (column-major, as eigh leaves them) and the eigenvalues w: row-major into p with row
+ * stride n (packed upper when `packed`). Returns the number of eigenvalues discarded. */
+static int64_t pinv_rows(const double *a, const double *w, int64_t n, int64_t r0,
+                         double rcond, int packed, double *p)
+{
+    double top = fmax(fabs(w[0]), fabs(w[n - 1])), cut = rcond * top;
+    int64_t discarded = 0;
+    for (int64_t j = 0; j < n; j++) if (fabs(w[j]) <= cut) discarded++;
+    for (int64_t r = r0; r < n; r++) {
+        double *row = packed ? p + packed_at(n, r) - r : p + (r - r0) * n;
+        for (int64_t s = packed ? r : 0; s < n; s++) {
+            double acc = 0.0;
+            for (int64_t j = 0; j < n; j++)
+                if (fabs(w[j]) > cut) acc += a[j * n + r] * a[j * n + s] / w[j];
+            row[s] = acc;
+        }
+    }
+    return discarded;
+}
+
+void factor_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes,
+                    const int64_t *n_outer, int64_t d, int64_t n_union, const csr_t *a_ptr,
+                    const csr_t *a_idx, const double *a_val, int64_t variant, int64_t pinv,
+                    double rcond, const int64_t *offsets, double *store, int64_t *status,
+                    int64_t *discarded)
+{
+    int64_t kmax = 0;
+    for (int64_t i = 0; i < n_patches; i++)
+        if (ptr[i + 1] - ptr[i] > kmax) kmax = ptr[i + 1] - ptr[i];
+    int64_t nmax = kmax * d;
+    int64_t *where = malloc((n_union + 1) * sizeof(int64_t));
+    for (int64_t v = 0; v <= n_union; v++) where[v] = -1;
+    double *a = malloc((nmax * nmax + 1) * sizeof(double));
+    double *w = malloc((nmax + 1) * sizeof(double));
+    double *y = malloc((nmax + 1) * sizeof(double));
+    double dummy = 0.0;
+    for (int64_t i = 0; i < n_patches; i++) {
+        int64_t s = ptr[i], k = ptr[i + 1] - s, n = k * d;
+        double *dst = store + offsets[i];
+        discarded[i] = 0;
+        gather(s, k, d, nodes, where, a_ptr, a_idx, a_val, &dummy, 0, 0, a, y);
+        int use_pinv = pinv || n_outer[i] == 0;
+        if (!use_pinv && cholesky(a, (int)n) == 0) {
+            status[i] = ST_CHOLESKY;
+            if (variant == SCHWARZ_ADDITIVE) {
+                for (int64_t r = 0; r < n; r++)
+                    memcpy(dst + packed_at(n, r), a + r * n + r, (n - r) * sizeof(double));
+            } else {  /* the centre's rows of A^-1 = its columns: A x = e_(n-d+c) */
+                double *u = malloc((n * (n + 1) / 2 + 1) * sizeof(double));
+                for (int64_t r = 0; r < n; r++)
+                    memcpy(u + packed_at(n, r), a + r * n + r, (n - r) * sizeof(double));
+                for (int64_t c = 0; c < d; c++) {
+                    double *row = dst + c * n;
+                    memset(row, 0, n * sizeof(double));
+                    row[n - d + c] = 1.0;
+                    packed_cholesky_solve(u, n, row);
+                }
+                free(u);
+            }
+            continue;
+        }
+        status[i] = n_outer[i] == 0 ? ST_FLOATING : pinv ? ST_PINV : ST_FALLBACK;
+        if (!use_pinv)  /* Cholesky destroyed a: gather it again */
+            gather(s, k, d, nodes, where, a_ptr, a_idx, a_val, &dummy, 0, 0, a, y);
+        if (eigh(a, (int)n, w) != 0) {  /* no decomposition: no correction from this patch */
+            int64_t size = variant == SCHWARZ_ADDITIVE ? n * (n + 1) / 2 : d * n;
+            memset(dst, 0, size * sizeof(double));
+            discarded[i] = n;
+            continue;
+        }
+        if (variant == SCHWARZ_ADDITIVE)
+            discarded[i] = pinv_rows(a, w, n, 0, rcond, 1, dst);
+        else
+            discarded[i] = pinv_rows(a, w, n, n - d, rcond, 0, dst);
+    }
+    free(where); free(a); free(w); free(y);
+}
+
+/* Apply the stored patches to r (n_union * d, union positions). SCHWARZ_ADDITIVE with
+ * keep_centre = 0: z += sum_i R_i^T A_i^-1 R_i r (z: n_union * d); with keep_centre = 1,
+ * and always for SCHWARZ_RESTRICTED: out[i] = the centre's d entries of A_i^-1 R_i r
+ * (out: n_patches * d). */
+void apply_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes, int64_t d,
+                   int64_t variant, int64_t keep_centre, const int64_t *offsets,
+                   const double *store, const int64_t *status, const double *r, double *z,
+                   double *out)
+{
+    int64_t kmax = 0;
+    for (int64_t i = 0; i < n_patches; i++)
+        if (ptr[i + 1] - ptr[i] > kmax) kmax = ptr[i + 1] - ptr[i];
+    double *y = malloc((kmax * d + 1) * sizeof(double));
+    double *x = malloc((kmax * d + 1) * sizeof(double));
+    for (int64_t i = 0; i < n_patches; i++) {
+        int64_t s = ptr[i], k = ptr[i + 1] - s, n = k * d;
+        const double *f = store + offsets[i];
+        for (int64_t j = 0; j < k; j++)
+            memcpy(y + (k - 1 - j) * d, r + nodes[s + j] * d, d * sizeof(double));
+        if (variant == SCHWARZ_RESTRICTED) {
+            for (int64_t c = 0; c < d; c++) {
+                const double *row = f + c * n;
+                double acc = 0.0;
+                for (int64_t q = 0; q < n; q++) acc += row[q] * y[q];
+                out[i * d + c] = acc;
+            }
+            continue;
+        }
+        const double *sol = y;
+        if (status[i] == ST_CHOLESKY) {
+            packed_cholesky_solve(f, n, y);
+        } else {
+            packed_symmetric_product(f, n, y, x);
+            sol = x;
+        }
+        if (keep_centre) {
+            memcpy(out + i * d, sol + n - d, d * sizeof(double));
+            continue;
+        }
+        for (int64_t j = 0; j < k; j++) {
+            double *zj = z + nodes[s + j] * d;
+            const double *sj = sol + (k - 1 - j) * d;
+            for (int64_t c = 0; c < d; c++) zj[c] += sj[c];
+        }
+    }
+    free(y); free(x);
+}

@@ -162,15 +162,7 @@ class GlobalSolver:
         self.system = system
         lay = system.layout
         self._t0 = time.perf_counter()
-        self.matrix = system.matrix.duplicate(copy=True)
-        translations = np.arange(lay.d)[system.dim.translation]
-        self.pinned = (lay.d * pin_node + translations).astype(PETSc.IntType)
-        mine = self.pinned[(self.pinned >= lay.dof_start) & (self.pinned < lay.dof_end)]
-        diag = system.matrix.getDiagonal()
-        scale = diag.sum() / diag.getSize()
-        diag.destroy()
-        self.matrix.zeroRowsColumns(mine, diag=scale)
-        self._pinned_mine = mine
+        self.matrix, self._pinned_mine = system.pinned_matrix(pin_node)
         # what the residual check of each solve needs: ||K||_inf of the pinned matrix and
         # the most entries in a row (a node's DOFs coupled to itself and its neighbours)
         self.matrix_norm = self.matrix.norm(PETSc.NormType.INFINITY)

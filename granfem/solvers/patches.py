@@ -91,3 +91,47 @@ def load_kernels() -> float:
     t = time.perf_counter()
     native.library()
     return time.perf_counter() - t
+
+
+class Schwarz(IntEnum):
+    """What :func:`factor_patches` stores of each patch (granfem.solvers.schwarz)."""
+
+    ADDITIVE = 0     # the whole patch inverse: packed Cholesky factor (or pseudo-inverse)
+    RESTRICTED = 1   # the centre's d rows of the patch inverse only
+
+
+def stored_sizes(ptr, d: int, variant: Schwarz) -> np.ndarray:
+    """Doubles :func:`factor_patches` stores per patch: n (n + 1) / 2 for the additive
+    variant's packed triangle, d n for the restricted one's rows (n = d nodes)."""
+    n = np.diff(np.asarray(ptr, dtype=np.int64)) * d
+    return n * (n + 1) // 2 if variant == Schwarz.ADDITIVE else d * n
+
+
+def factor_patches(ptr, nodes, n_outer, d, a_ptr, a_idx, a_val, n_union, variant, pinv,
+                   rcond):
+    """Factorise every patch once (the C kernel ``factor_patches``): returns the offsets,
+    the stored factors, each patch's :class:`PatchStatus` and the eigenvalues its
+    pseudo-inverse discarded. Cholesky where the patch is positive definite, the
+    pseudo-inverse where not (or everywhere with ``pinv``), as :func:`solve_patches`."""
+    sizes = stored_sizes(ptr, d, variant)
+    offsets = np.zeros(len(sizes) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    store = np.empty(max(int(offsets[-1]), 1))
+    status = np.zeros(len(sizes), dtype=np.int64)
+    discarded = np.zeros(len(sizes), dtype=np.int64)
+    native.library().factor_patches(
+        len(sizes), ptr, nodes, n_outer, int(d), int(n_union), a_ptr, a_idx, a_val,
+        int(variant), int(bool(pinv)), float(rcond), offsets, store, status, discarded)
+    return offsets, store, status, discarded
+
+
+def apply_patches(ptr, nodes, d, variant, offsets, store, status, r, z=None, out=None):
+    """Apply the stored patches to ``r`` (union positions, n_union * d): with ``z`` (same
+    shape) add the additive correction sum_i R_i^T A_i^-1 R_i r to it; with ``out``
+    (n_patches * d) write each patch's centre entries of A_i^-1 R_i r (the restricted
+    operator, the sub-assembly prediction's)."""
+    keep_centre = z is None
+    dummy = np.zeros(1)
+    native.library().apply_patches(
+        len(ptr) - 1, ptr, nodes, int(d), int(variant), int(keep_centre), offsets, store,
+        status, r, dummy if z is None else z, dummy if out is None else out)

@@ -91,6 +91,21 @@ class GlobalSystem(Assembly):
             self._matrix.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return self._matrix
 
+    def pinned_matrix(self, pin_node: int = 0):
+        """A copy of the global matrix with particle ``pin_node``'s translations pinned
+        (their rows and columns replaced by the identity scaled by K's mean diagonal:
+        granfem.solvers.global_solve) and the pinned DOFs this rank owns (collective)."""
+        lay = self.layout
+        matrix = self.matrix.duplicate(copy=True)
+        translations = np.arange(lay.d)[self.dim.translation]
+        pinned = (lay.d * pin_node + translations).astype(PETSc.IntType)
+        mine = pinned[(pinned >= lay.dof_start) & (pinned < lay.dof_end)]
+        diag = self.matrix.getDiagonal()
+        scale = diag.sum() / diag.getSize()
+        diag.destroy()
+        matrix.zeroRowsColumns(mine, diag=scale)
+        return matrix, mine
+
     def affine_load(self, alpha) -> PETSc.Vec:
         """b = -sum_c T^cT K^c U^{alpha,c} = -sum_c T^cT B^T S Delta^alpha (Eqs. 16-17)."""
         vec = create_vec(self.layout)
