@@ -127,15 +127,19 @@ def test_clashing_registrations_are_refused(probe):
 
 
 def test_the_builtin_methods_and_their_columns():
-    """The four methods of the paper, the CSV columns they make (those of the shipped
-    results), and selectors checked against their axes."""
-    assert registry.names() == ("global", "mean_field", "mean_field_exact", "subassembly")
+    """The four methods of the paper and the refined one, the CSV columns they make, and
+    selectors checked against their axes."""
+    assert registry.names() == ("global", "mean_field", "mean_field_exact", "subassembly",
+                                "refined")
     assert registry.columns() == (
-        "kt_over_kn", "method", "order", "predictor", "stiffness", "K", "G", "nu", "Y",
-        "error_K", "error_G", "wall_s", "residual_force", "residual_moment", "floppy_modes",
-        "maxwell_floppy_modes", "floppy_modes_exact", "anisotropy", "flags")
+        "kt_over_kn", "method", "order", "schwarz", "predictor", "stiffness", "K", "G", "nu",
+        "Y", "error_K", "error_G", "wall_s", "residual_force", "residual_moment",
+        "floppy_modes", "maxwell_floppy_modes", "floppy_modes_exact", "krylov_iterations",
+        "reported_iteration", "relative_residual", "estimate_K", "estimate_G", "anisotropy",
+        "flags")
     assert registry.exact_method().name == "global"
-    assert registry.row_keys() == {"orders", "predictors", "stiffness"}
+    assert registry.row_keys() == {"orders", "predictors", "stiffness", "refined_orders",
+                                   "refined_variants"}
     assert registry.lookup("subassembly").bounds["energy"].side == "upper"
     with pytest.raises(KeyError):
         registry.row("global", order=2)

@@ -14,14 +14,10 @@ their columns appear in) and its test; the scene schema, ``--help``, dispatch, t
 the record columns follow from the registry.
 """
 
-from granfem.methods import (  # noqa: F401
-    exact,
-    mean_field,
-    mean_field_exact,
-    refined,
-    registry,
-    subassembly,
-)
+from granfem.methods import exact, mean_field, mean_field_exact, registry, subassembly  # noqa: F401
 from granfem.methods.ratio import RatioStudy, computes_exact
 
 __all__ = ["RatioStudy", "computes_exact", "registry"]
+
+# registered after subassembly (the order methods run and their columns appear in)
+from granfem.methods import refined  # noqa: E402,F401

@@ -85,7 +85,7 @@ def compute(study, rows):
     matrix, pinned = system.pinned_matrix(study.pinned)
     groups: dict[tuple, list[str]] = {}
     for row in rows:
-        groups.setdefault((row["order"], row["variant"]), []).append(row["predictor"])
+        groups.setdefault((row["order"], row["schwarz"]), []).append(row["predictor"])
     try:
         for (order, variant), predictors in groups.items():
             t0 = time.perf_counter()
@@ -132,7 +132,7 @@ def compute(study, rows):
                 fields[name] = run.field.copy()
                 remove_mean_translation(fields[name], system.layout, dim.translation)
             response = study.evaluate(fields)
-            stem = study.write_fields("refined", {"order": order, "variant": variant}, fields)
+            stem = study.write_fields("refined", {"order": order, "schwarz": variant}, fields)
             flags = [f"loading {name} not converged ({run.reason}) after "
                      f"{len(run.iterates) - 1} iterations: last relative residual "
                      f"{run.iterates[-1].residual:.3g}" for name, run in runs.items()
@@ -154,7 +154,7 @@ def compute(study, rows):
                         est = estimates[name][runs[name].reported]
                         extra[f"estimate_{name}"] = None if est is None else est[predictor]
                 batch.append(study.record(
-                    "refined", {"order": order, "variant": variant, "predictor": predictor},
+                    "refined", {"order": order, "schwarz": variant, "predictor": predictor},
                     m, krylov_iterations=max(len(r.iterates) - 1 for r in runs.values()),
                     reported_iteration=max(r.reported for r in runs.values()),
                     relative_residual=max(r.iterates[r.reported].residual
@@ -211,7 +211,7 @@ METHOD = register(Method(
                                "iterate too (one moduli evaluation per iteration)"),
     },
     axes=(Axis("order", key="refined_orders", show="m={}", file="m{}"),
-          Axis("variant", key="refined_variants"),
+          Axis("schwarz", key="refined_variants"),
           Axis("predictor", values=PREDICTORS, show=None, file=None)),
     needs=("system", "matrix", "kernels"), uses=("exact",),
     columns=("krylov_iterations", "reported_iteration", "relative_residual", "estimate_K",
