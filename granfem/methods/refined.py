@@ -74,6 +74,12 @@ def iterate_records(system, name, run, estimates, kn) -> list[dict]:
     return rows
 
 
+def last_bound(history, name) -> str:
+    """The last iterate's energy-based modulus (a bound, Eq. 9) for a flag's text."""
+    value = history[-1]["energy_based"]
+    return "" if value is None else f", energy-based {name}/kn {value:.6g} (a bound)"
+
+
 def compute(study, rows):
     """One operator per (order, variant), every loading iterated; one batch each."""
     from granfem.moduli import evaluate
@@ -135,7 +141,8 @@ def compute(study, rows):
             stem = study.write_fields("refined", {"order": order, "schwarz": variant}, fields)
             flags = [f"loading {name} not converged ({run.reason}) after "
                      f"{len(run.iterates) - 1} iterations: last relative residual "
-                     f"{run.iterates[-1].residual:.3g}" for name, run in runs.items()
+                     f"{run.iterates[-1].residual:.3g}{last_bound(history[name], name)}; "
+                     f"iterate {run.reported} reported" for name, run in runs.items()
                      if not run.converged]
             info = {name: {"reported": run.reported, "reason": run.reason,
                            "iterations": len(run.iterates) - 1,

@@ -225,8 +225,9 @@ def conjugate_gradients(matrix, operator: SchwarzOperator, b, x0: np.ndarray,
     (r = b - K x) follows every iterate at the cost of two dot products. Reported is the
     first iterate k whose relative residual is <= ``rtol`` or whose estimated relative
     energy error (:meth:`Iteration.relative_estimate`) is <= ``target`` (0: not asked),
-    once the ``delay`` steps its estimate needs are done; else the last one reached (at
-    ``max_iterations`` steps, or where CG breaks down: round-off), not converged.
+    once the ``delay`` steps its estimate needs are done; else (``max_iterations`` steps,
+    or CG broke down: round-off) the run is not converged and reports the last iterate
+    whose estimate is complete, ``delay`` before the last one reached.
     ``monitor(k, x)`` (owned array) -> dict is called on each iterate, untimed."""
     x = create_vec(operator.system.layout)
     x.setArray(x0)
@@ -277,7 +278,8 @@ def conjugate_gradients(matrix, operator: SchwarzOperator, b, x0: np.ndarray,
             del kept[j]
     run.converged = met is not None
     run.reason = reason
-    run.reported = met if met is not None else k
+    # not converged: the last iterate whose estimate has its d terms (iterate 0 if none has)
+    run.reported = met if met is not None else max(0, k - delay)
     run.field = kept[run.reported]
     for v in (x, r, z, p, q):
         v.destroy()
