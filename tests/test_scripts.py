@@ -46,6 +46,7 @@ RUNS: dict[str, list[str]] = {
     "bench_generate.py": HELP,
     "bench_global.py": HELP,
     "bench_lammps.py": HELP,
+    "bench_refined.py": HELP,
     "bench_relaxation.py": HELP,
     "bench_subassembly.py": HELP,
     "bench_threading_layers.sh": ["bash", "-n"],
@@ -71,7 +72,12 @@ RUNS: dict[str, list[str]] = {
 # what the output of a run that is not --help must hold
 OUTPUT = {"measure_memory.py": '"status": 0,'}
 # runs at a tiny size as well as --help: (name, arguments, text the output must hold)
-TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135")]
+TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135"),
+        ("bench_refined.py", ["--packing", "inputs/packing_G408_N2000.h5", "--ranks", "1",
+                              "--orders", "2", "--skip-timing", "--work",
+                              str(Path(os.environ.get("TMPDIR", "/tmp")) /
+                                  f"granfem-bench-refined-{os.getpid()}")],
+         "m = 2: iterate 0 (the prediction) energy-based G error 0.1")]
 
 pytestmark = pytest.mark.serial  # the scripts start their own processes: one rank
 
