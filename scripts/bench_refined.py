@@ -8,7 +8,8 @@ given relative errors, whole processes paired with /work/shared/tools/pairtime.p
    for each error e, the first CG iterate (symmetric variant) whose energy-based G (an
    upper bound) and whose stress-based G are within e of the global solve's, the solver
    seconds to reach it (set-up included: the iterates' ``time_s``) and the iterate where the
-   delay-d estimate first says e (``refined_target``).
+   delay-d estimate first says e (``refined_target``). The run stops where the estimate
+   says 1/100 of the smallest error (CONVERGENCE_MARGIN).
 2. **Whole process**, paired A B A B against the global-only scene (``python -m granfem
    SCENE --fresh`` under ``mpiexec -n R``): the refined-only scene (a) stopped by its own
    estimate (``refined_target = e``, what a user runs: the error it reached is reported)
@@ -35,6 +36,10 @@ PAIRTIME = Path("/work/shared/tools/pairtime.py")
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
            "OMPI_MCA_rmaps_base_oversubscribe": "1",
            "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
+
+# step 1 stops where the estimate says this fraction of the smallest error asked (the
+# estimate underestimates by up to ~10x at kt/kn = 0.5 on G408 N2000: docs/refined.md)
+CONVERGENCE_MARGIN = 1e-2
 
 SCENE = """[packing]
 file = "{packing}"
@@ -80,7 +85,7 @@ def convergence(args, order: int) -> dict:
     """Step 1: the iterates of one order against the global solve."""
     path = scene(args.work, f"convergence_m{order}", packing=args.packing, kt=args.kt,
                  methods='["global", "refined"]', order=order, history="true",
-                 max_iterations=args.max_iterations)
+                 max_iterations=args.max_iterations, target=min(args.errors) * CONVERGENCE_MARGIN)
     records = run(args, path)
     exact = next(r for r in records if r["method"] == "global" and r["predictor"] == "energy")
     row = next(r for r in records if r["method"] == "refined" and r["predictor"] == "energy")
@@ -109,7 +114,7 @@ def pair(args, a: Path, b: Path) -> dict:
                           env={**os.environ, **MPI_ENV}, cwd=ROOT, capture_output=True,
                           text=True, check=True).stdout
     print(f"  load before: {load[0]:.2f}\n" + "\n".join("  " + line for line in
-                                                        text.strip().splitlines()))
+                                                        text.strip().splitlines()), flush=True)
     medians = [float(x) for x in re.findall(r"median ([0-9.]+)", text)]
     return {"a_s": medians[0], "b_s": medians[1], "ratio": medians[2],
             "load_before": load[0]}
@@ -138,10 +143,11 @@ def main(argv=None):
     for order in args.orders:
         found = convergence(args, order)
         print(f"m = {order}: iterate 0 (the prediction) energy-based G error "
-              f"{found['iterate_0_error']:.3g}")
+              f"{found['iterate_0_error']:.3g}", flush=True)
         for e, hit in found["errors"].items():
             print(f"  G within {e}: energy-based {hit['energy_based']}, stress-based "
-                  f"{hit['stress_based']}, the estimate says {e} at {hit['estimate_says']}")
+                  f"{hit['stress_based']}, the estimate says {e} at {hit['estimate_says']}",
+                  flush=True)
         lines.append({"kind": "convergence", "packing": args.packing, "kt": args.kt,
                       "ranks": args.ranks, **found})
         if args.skip_timing:
@@ -160,7 +166,7 @@ def main(argv=None):
                 rec = next(r for r in run(args, path) if r["predictor"] == "energy")
                 reached = rec["G"] / found["exact_G"] - 1
                 print(f"  reported iterate {rec['reported_iteration']}, energy-based G error "
-                      f"{reached:.3g}, estimate {rec['estimate_G']:.3g}")
+                      f"{reached:.3g}, estimate {rec['estimate_G']:.3g}", flush=True)
                 lines.append({"kind": "pair", "packing": args.packing, "kt": args.kt,
                               "ranks": args.ranks, "order": order, "error": float(e),
                               "route": route, "reported_iteration": rec["reported_iteration"],

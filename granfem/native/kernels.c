@@ -18,6 +18,7 @@ typedef int32_t csr_t;
 
 /* LAPACK / BLAS (Fortran symbols). */
 extern void dpotrf_(const char *uplo, const int *n, double *a, const int *lda, int *info);
+extern void dpotri_(const char *uplo, const int *n, double *a, const int *lda, int *info);
 extern void dsyev_(const char *jobz, const char *uplo, const int *n, double *a,
                    const int *lda, double *w, double *work, const int *lwork, int *info);
 extern void dgemm_(const char *ta, const char *tb, const int *m, const int *n, const int *k,
@@ -323,9 +324,11 @@ void patch_matrix(const int64_t *ptr, const int64_t *nodes, int64_t d, int64_t n
  * (granfem.solvers.schwarz, docs/refined.md). factor_patches stores, per patch i at
  * store[offsets[i]]:
  *  - SCHWARZ_ADDITIVE: the n(n+1)/2 entries of a packed row-major upper triangle (row r
- *    holds columns r..n-1): the Cholesky factor U of the patch matrix A (status
- *    ST_CHOLESKY), or the pseudo-inverse A^+ itself (ST_FALLBACK, ST_FLOATING, ST_PINV;
- *    eigenvalues |lambda| <= rcond max|lambda| discarded), as solve_patches decides;
+ *    holds columns r..n-1) of the patch inverse: A^-1 from its Cholesky factor (status
+ *    ST_CHOLESKY; LAPACK dpotri), or the pseudo-inverse A^+ (ST_FALLBACK, ST_FLOATING,
+ *    ST_PINV; eigenvalues |lambda| <= rcond max|lambda| discarded), as solve_patches
+ *    decides. Applying it is one pass over the packed rows (half the memory traffic of
+ *    the two triangular sweeps with U, measured 2026-12-18: docs/refined.md);
  *  - SCHWARZ_RESTRICTED: the centre's d rows of A^-1 (or A^+), d x n row-major: all the
  *    sub-assembly prediction keeps of a patch solve.
  * Patch positions are those of gather (reverse BFS order, the centre last).
@@ -411,7 +414,9 @@ void factor_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes,
         int use_pinv = pinv || n_outer[i] == 0;
         if (!use_pinv && cholesky(a, (int)n) == 0) {
             status[i] = ST_CHOLESKY;
-            if (variant == SCHWARZ_ADDITIVE) {
+            if (variant == SCHWARZ_ADDITIVE) {  /* A^-1 from U (LAPACK dpotri), packed */
+                int info = 0, ni = (int)n;
+                dpotri_("L", &ni, a, &ni, &info);
                 for (int64_t r = 0; r < n; r++)
                     memcpy(dst + packed_at(n, r), a + r * n + r, (n - r) * sizeof(double));
             } else {  /* the centre's rows of A^-1 = its columns: A x = e_(n-d+c) */
@@ -473,13 +478,8 @@ void apply_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes, 
             }
             continue;
         }
-        const double *sol = y;
-        if (status[i] == ST_CHOLESKY) {
-            packed_cholesky_solve(f, n, y);
-        } else {
-            packed_symmetric_product(f, n, y, x);
-            sol = x;
-        }
+        const double *sol = x;
+        packed_symmetric_product(f, n, y, x);
         if (keep_centre) {
             memcpy(out + i * d, sol + n - d, d * sizeof(double));
             continue;
