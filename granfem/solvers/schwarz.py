@@ -214,6 +214,14 @@ def shift_to_pin(field: np.ndarray, system, pinned_mine) -> np.ndarray:
     return local.ravel()
 
 
+def fused_dots(comm, *pairs) -> list[float]:
+    """The dot products of the Vec ``pairs`` in one reduction over ``comm`` (one
+    synchronisation per CG step for the step's coefficient, residual and energy)."""
+    local = np.array([np.dot(a.getArray(readonly=True), b.getArray(readonly=True))
+                      for a, b in pairs])
+    return [float(v) for v in comm.allreduce(local, op=MPI.SUM)]
+
+
 def conjugate_gradients(matrix, operator: SchwarzOperator, b, x0: np.ndarray,
                         mean_field_energy: float, *, rtol: float, target: float,
                         max_iterations: int, delay: int = DEFAULT_DELAY, monitor=None,
@@ -237,14 +245,15 @@ def conjugate_gradients(matrix, operator: SchwarzOperator, b, x0: np.ndarray,
     norm_b = b.norm() or 1.0
     operator.apply(r, z)
     z.copy(p)
-    rz = r.dot(z)
+    comm = operator.system.comm
+    rz, rr, xr, xb = fused_dots(comm, (r, z), (r, r), (x, r), (x, b))
     t0, untimed = time.perf_counter(), 0.0
     run = Iteration(iterates=[])
     kept = {0: x.getArray(readonly=True).copy()}
     met, reason, k = None, "max_iterations", 0
     while True:
-        it = Iterate(iteration=k, residual=float(r.norm() / norm_b),
-                     energy=float(mean_field_energy - x.dot(r) - x.dot(b)),
+        it = Iterate(iteration=k, residual=float(np.sqrt(max(rr, 0.0)) / norm_b),
+                     energy=float(mean_field_energy - xr - xb),
                      time_s=start_s + time.perf_counter() - t0 - untimed)
         if monitor is not None:
             tm = time.perf_counter()
@@ -269,7 +278,7 @@ def conjugate_gradients(matrix, operator: SchwarzOperator, b, x0: np.ndarray,
         r.axpy(-alpha, q)
         it.energy_drop = float(alpha * rz)
         operator.apply(r, z)
-        rz_new = r.dot(z)
+        rz_new, rr, xr, xb = fused_dots(comm, (r, z), (r, r), (x, r), (x, b))
         p.aypx(rz_new / rz, z)            # p = z + beta p
         rz = rz_new
         k += 1
