@@ -26,9 +26,9 @@ from mpi4py import MPI
 import granfem
 from granfem import resources
 from granfem import scene as scenes
+from granfem.dimension import of_packing
 from granfem.errors import InputError, agreed
 from granfem.methods import RatioStudy, computes_exact, registry
-from granfem.model.dimension import of_packing
 from granfem.model.network import network_of
 from granfem.output import folder, manifest
 from granfem.output.manifest import atomic_write
@@ -75,8 +75,8 @@ def load_packing(scene: dict, comm=MPI.COMM_WORLD):
         extra = {"contacts": pk["contacts_file"]} if pk["contacts_file"] else {}
         packing = agreed(comm, read_any, pk["file"], tol=pk["contact_tol"],
                          box=pk["box"] or None, **extra)
-    kx, ky = pk["tile"]
-    return agreed(comm, tile, packing, kx, ky) if (kx, ky) != (1, 1) else packing
+    counts = tuple(pk["tile"])  # one per axis of the packing (granfem.packing.tiling)
+    return agreed(comm, tile, packing, counts) if any(k != 1 for k in counts) else packing
 
 
 def model_network(packing, result):
@@ -211,7 +211,7 @@ def run(scene: dict, comm=MPI.COMM_WORLD, fresh: bool = False,
         packing = load_packing(scene, comm)
     with phases("filter"):
         result = filter_contacts(packing.n_particles, packing.contacts,
-                                 enabled=scene["packing"]["filter"])
+                                 of_packing(packing), enabled=scene["packing"]["filter"])
     with phases("network"):
         network = agreed(comm, model_network, packing, result)
         pinned = agreed(comm, pin_node, network, scene["analysis"]["pin_particle"], "scene")

@@ -45,6 +45,7 @@ import numpy as np
 from granfem.errors import InputError
 
 SUPPORTED = (2, 3)        # dimensions whose element maps are written
+SPACE = 3                 # spheres
 PLANE = 2                 # disks: the dimension of the formats that carry no array shapes
                           # ('x y r' text, LAMMPS dumps as read today, [packing.generate])
 QUANTITIES = ("K", "G", "tensor")
@@ -73,9 +74,13 @@ _SHEAR = {2: ("G",), 3: ("G", "G2", "S23", "S13", "S12")}
 # normal to the plane, n x t = e_3 for every contact: 1; in 3D sum_k (n x t_k)(n x t_k)^T =
 # I - n n^T, whose orientation average is (1 - 1/3) I.
 _TURN_AVERAGE = {2: 1.0, 3: 2.0 / 3.0}
-_PEBBLE_GAME = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
+_PEBBLE_GAME = (2,)
+# dimensions where the turning of a tangential initial force is derived (docs/prestress.md:
+# in the plane a tangential force has one direction; in 3D how it turns with its contact is
+# a model choice not yet made, docs/three_d.md)
+_TANGENTIAL_PRESTRESS = (2,)  # dimensions whose generic rigidity a (k, l) pebble game counts
 _UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}  # measure of the unit disk / sphere
-_PARTICLES = {2: "disks", 3: "spheres"}
+_PARTICLE = {2: "disk", 3: "sphere"}
 
 
 @dataclass(frozen=True)
@@ -125,14 +130,35 @@ class Dimension:
         frameworks have no such count."""
         return self.d in _PEBBLE_GAME
 
+    @property
+    def tangential_prestress(self) -> bool:
+        """Whether contact.prestress can carry tangential initial forces (module table)."""
+        return self.d in _TANGENTIAL_PRESTRESS
+
     def constraints_per_contact(self, rotations: bool) -> int:
         """Rows of B per contact: the normal, and the d - 1 tangential directions if k_t > 0."""
         return 1 + (self.d - 1 if rotations else 0)
 
     @property
+    def holding_contacts(self) -> int:
+        """The fewest contacts that hold a particle whose neighbours are fixed: d, with or
+        without k_t (d normals span the translations; d contact points fix a rigid body,
+        fewer leave it turning about their span: docs/filtering_3d.md). Section 4's filter."""
+        return self.d
+
+    @property
+    def particle(self) -> str:
+        """What a particle is called: a disk in 2D, a sphere in 3D."""
+        return _PARTICLE[self.d]
+
+    @property
     def particles(self) -> str:
-        """What the particles are called: disks in 2D, spheres in 3D."""
-        return _PARTICLES[self.d]
+        return self.particle + "s"
+
+    def tangential_force_shape(self, m: int) -> tuple:
+        """The shape of a packing's ``ft`` for M contacts: one tangent direction in the
+        plane (a scalar along t, (M,)), a Cartesian vector (M, d) in space."""
+        return (m,) if self.d - 1 == 1 else (m, self.d)
 
     def ball_measure(self, radius) -> np.ndarray:
         """Area of a disk (d = 2) or volume of a sphere (d = 3) of each radius."""
@@ -252,6 +278,12 @@ class Dimension:
         d = self.d
         below = (d - 1) * d * bulk + 2.0 * shear
         return (d * bulk - 2.0 * shear) / below if below != 0 else float("nan")
+
+    @property
+    def poisson_range(self) -> tuple[float, float]:
+        """The nu of K >= 0, G >= 0: from -1 (K = 0) to 1 / (d - 1) (G = 0); [-1, 1] in 2D,
+        [-1, 1/2] in 3D."""
+        return -1.0, 1.0 / (self.d - 1)
 
     def young_modulus(self, bulk: float, shear: float) -> float:
         """Y = 2 G (1 + nu) = 2 d^2 K G / ((d - 1) d K + 2 G): Eq. 20's 4KG/(K + G) in 2D."""
