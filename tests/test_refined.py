@@ -259,3 +259,44 @@ def test_bad_keys_are_refused():
         with pytest.raises(InputError) as info:
             scenes.resolve(scene)
         assert info.value.field == field
+
+
+def test_hand_written_cg_is_petsc_cg(network):
+    """The CG written out in granfem.solvers.schwarz (for its coefficients) takes the steps
+    of PETSc's KSPCG with the same Schwarz PC (PCSHELL) from the same start: the first 40
+    unpreconditioned residual norms agree to 1e-8 relative."""
+    from granfem.solvers.petsc import PETSc, create_vec
+
+    system = GlobalSystem(network, ContactLaw(1.0, 0.5))
+    try:
+        matrix, pinned = system.pinned_matrix(0)
+        operator = schwarz.SchwarzOperator(system, 2, "symmetric", matrix, pinned)
+        load = system.affine_load(network.dim.loadings["G"])
+        x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
+        load.setValues(pinned, np.zeros(len(pinned)))
+        load.assemble()
+        mean_field = 2 * network.area * evaluate(system, {"G": None}).energy["G"]
+        mine = schwarz.conjugate_gradients(matrix, operator, load, x0, mean_field,
+                                           rtol=1e-30, target=0.0, max_iterations=40)
+        ksp = PETSc.KSP().create(comm=system.comm)
+        ksp.setOperators(matrix)
+        ksp.setType("cg")
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setTolerances(rtol=1e-30, atol=0.0, max_it=40)
+        ksp.setInitialGuessNonzero(True)
+        ksp.getPC().setType("python")
+        ksp.getPC().setPythonContext(schwarz.ShellContext(operator))
+        norms = []
+        ksp.setMonitor(lambda ksp, k, rnorm: norms.append(rnorm))
+        x = create_vec(system.layout)
+        x.setArray(x0)
+        ksp.solve(load, x)
+        theirs = np.array(norms[:41]) / load.norm()
+        ours = np.array([it.residual for it in mine.iterates[:41]])
+        assert len(ours) == len(theirs) == 41
+        assert np.allclose(ours, theirs, rtol=1e-8, atol=0)
+        for obj in (ksp, x, load, matrix):
+            obj.destroy()
+        operator.destroy()
+    finally:
+        system.destroy()
