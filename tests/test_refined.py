@@ -300,3 +300,34 @@ def test_hand_written_cg_is_petsc_cg(network):
         operator.destroy()
     finally:
         system.destroy()
+
+
+def test_three_d_converges_with_monotone_bounds(shared_tmp):
+    """The same method on a disordered 3D network (perturbed FCC, a fifth of its contacts
+    removed), through the dimension-generic interfaces: both variants within 1e-8 of the
+    global solve's K and G, and every loading's energy-based modulus non-increasing under
+    CG (G is the mean over the five shear loadings: granfem.dimension)."""
+    from granfem.packing.io import write_packing
+    from granfem.packing.lattice import perturbed_cubic_lattice
+
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        write_packing(shared_tmp / "packing.h5", perturbed_cubic_lattice(
+            "face-centred cubic", 3, seed=3, keep_fraction=0.8))
+        (shared_tmp / "scene.toml").write_text(SCENE.replace(
+            '"{packing}"', '"packing.h5"').format(
+            kt=0.5, order=2, variants='["symmetric", "restricted"]', rtol=1e-12,
+            max_iterations=2000, history="true"))
+    MPI.COMM_WORLD.Barrier()
+    records = run(scenes.load(shared_tmp / "scene.toml"), fresh=True)
+    exact = {r["predictor"]: r for r in records if r["method"] == "global"}
+    rows = [r for r in records if r["method"] == "refined"]
+    assert len(rows) == 4
+    for row in rows:
+        assert not row["flags"], row["flags"]
+        assert len(row["iterates"]) == 6  # K and the five shear loadings
+        for name in ("K", "G"):
+            assert row[name] == pytest.approx(exact[row["predictor"]][name], rel=1e-8)
+        if row["schwarz"] == "symmetric" and row["predictor"] == "energy":
+            for name, iterates in row["iterates"].items():
+                bounds = np.array([it["energy_based"] for it in iterates])
+                assert np.all(np.diff(bounds) <= 1e-13 * bounds[0]), name

@@ -31,7 +31,6 @@ import numpy as np
 from granfem.errors import InputError
 from granfem.keys import Key
 from granfem.methods.registry import PREDICTORS, Axis, Bound, Method, predicted, register
-from granfem.moduli import bulk_shear_from_energy
 
 VARIANTS = ("symmetric", "restricted")
 DEFAULT_DELAY = 10  # d of the estimate (granfem.solvers.schwarz): measured in docs/refined.md
@@ -41,32 +40,62 @@ def relative_estimates(run, delay: int, mean_field_energy: float) -> list[dict]:
     """Per iterate of one loading: the estimated relative error of its energy-based modulus,
     eta_k / (2A Pi_k - eta_k), and of its stress-based one, by Cauchy-Schwarz
     |b.(x - x_k)| <= ||x||_K ||x - x_k||_K with ||x||_K^2 = 2A (Pi(0) - Pi):
-    sqrt((2A Pi(0) - 2A Pi) eta_k) / 2A Pi, 2A Pi estimated as 2A Pi_k - eta_k. ``terms``:
-    how many of the d steps the estimate had (fewer near the end: a weaker estimate)."""
+    sqrt((2A Pi(0) - 2A Pi) eta_k) / 2A Pi, 2A Pi estimated as 2A Pi_k - eta_k (``rest``;
+    ``bound`` the numerator, for :func:`combined_estimate`). ``terms``: how many of the d
+    steps the estimate had (fewer near the end: a weaker estimate)."""
     out = []
     for k, it in enumerate(run.iterates):
         eta, terms = run.estimate(k, delay)
-        exact = it.energy - eta
-        energy = eta / exact if exact > 0 else float("inf")
-        stress = (np.sqrt(max(mean_field_energy - exact, 0.0) * eta) / exact if exact > 0
-                  else float("inf"))
-        out.append({"energy": float(energy), "stress": float(stress), "terms": terms})
+        rest = it.energy - eta
+        bound = float(np.sqrt(max(mean_field_energy - rest, 0.0) * eta))
+        energy = eta / rest if rest > 0 else float("inf")
+        stress = bound / rest if rest > 0 else float("inf")
+        out.append({"energy": float(energy), "stress": float(stress), "terms": terms,
+                    "eta": eta, "rest": float(rest), "bound": bound})
     return out
 
 
+def loading_modulus(dim, name: str, energy: float | None = None, sigma=None):
+    """The modulus one loading measures (Eq. 9 from its energy density, Eq. 19 from its
+    stress): K for ``K``, G's share for a shear loading of the dimension (in 3D G is their
+    mean: granfem.dimension.Dimension.shear_modulus), None for any other (2D's simple
+    shear of the tensor)."""
+    if name == "K":
+        return dim.bulk_from_energy(energy) if sigma is None else dim.bulk_from_stress(sigma)
+    if name in dim.shear_loadings:
+        return (dim.shear_from_energy(energy, name) if sigma is None else
+                dim.shear_from_stress(sigma, name))
+    return None
+
+
+def combined_estimate(dim, modulus: str, estimates: dict, predictor: str) -> float | None:
+    """The estimated relative error of K or G from its loadings' reported iterates
+    (``estimates``: loading -> :func:`relative_estimates` entry): for G, the mean over the
+    shear loadings (3D), the errors weighted as the modulus weighs each loading's energy."""
+    names = ("K",) if modulus == "K" else dim.shear_loadings
+    if not all(n in estimates and estimates[n] is not None for n in names):
+        return None
+    weight = {n: loading_modulus(dim, n, energy=1.0) for n in names}
+    rest = sum(weight[n] * estimates[n]["rest"] for n in names)
+    top = sum(weight[n] * estimates[n]["eta" if predictor == "energy" else "bound"]
+              for n in names)
+    return float(top / rest) if rest > 0 else float("inf")
+
+
 def iterate_records(system, name, run, estimates, kn) -> list[dict]:
-    """results.json's ``iterates`` of one loading."""
+    """results.json's ``iterates`` of one loading: the modulus it measures
+    (:func:`loading_modulus`) by energy (a bound) and, with ``refined_history``, by stress."""
     dim = system.network.dim
     area = system.network.area
     rows = []
     for it, est in zip(run.iterates, estimates):
-        energy_based = getattr(bulk_shear_from_energy({name: it.energy / (2 * area)}, dim),
-                               name, None)
+        energy_based = loading_modulus(dim, name, energy=it.energy / (2 * area))
         row = {"iteration": it.iteration, "residual": it.residual, "time_s": it.time_s,
                "energy_density": it.energy / (2 * area) / kn,
                "energy_based": None if energy_based is None else energy_based / kn}
-        if "stress_based" in it.response:
-            row["stress_based"] = it.response["stress_based"] / kn
+        stress_based = it.response.get("stress_based")
+        if stress_based is not None:
+            row["stress_based"] = stress_based / kn
         if est is not None:
             row["estimate_energy"], row["estimate_stress"] = est["energy"], est["stress"]
             row["estimate_terms"] = est["terms"]
@@ -108,8 +137,8 @@ def compute(study, rows):
                     {name: None}).energy[name]
 
                 def monitor(k, x, name=name):
-                    response = evaluate(system, {name: np.array(x)})
-                    return {"stress_based": getattr(response.stress_based, name)}
+                    sigma = evaluate(system, {name: np.array(x)}).sigma[name]
+                    return {"stress_based": loading_modulus(dim, name, sigma=sigma)}
 
                 t1 = time.perf_counter()
                 load = system.affine_load(alpha)
@@ -155,11 +184,10 @@ def compute(study, rows):
             batch = []
             for predictor in predictors:
                 m = predicted(response, predictor).scaled(kn)
-                extra = {}
-                for name in ("K", "G"):
-                    if name in runs:
-                        est = estimates[name][runs[name].reported]
-                        extra[f"estimate_{name}"] = None if est is None else est[predictor]
+                reported = {n: estimates[n][r.reported] for n, r in runs.items()}
+                extra = {f"estimate_{modulus}": combined_estimate(dim, modulus, reported,
+                                                                  predictor)
+                         for modulus in ("K", "G")}
                 batch.append(study.record(
                     "refined", {"order": order, "schwarz": variant, "predictor": predictor},
                     m, krylov_iterations=max(len(r.iterates) - 1 for r in runs.values()),
