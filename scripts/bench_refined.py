@@ -16,6 +16,15 @@ given relative errors, whole processes paired with /work/shared/tools/pairtime.p
    and (b) told the iteration count step 1 found (``refined_max_iterations``, the cheapest
    it could be), both without the per-iterate moduli (``refined_history = false``).
 
+3. With ``--estimate PACKING ...`` instead: the estimate's reliability, in one process per
+   call, no timing: for each packing and ``--kts`` ratio, CG (m = the first of
+   ``--orders``, d = 10) to a relative residual of 1e-12 (at most 5,000 steps) and, over
+   the iterates with a complete estimate and a true relative energy error above 1e-10, the
+   ratio true / estimated error (min, median, max; ``below``: how many overestimated):
+
+       python scripts/bench_refined.py --estimate inputs/packing_G*_N2000.h5 \
+           --kts 1e-4 1e-2 1 --orders 2 --json scripts/results/refined_estimate_N2000.jsonl
+
 Scenes and results go to ``--work``; one JSON line per measurement to ``--json``. On a
 shared machine say what else ran (the log prints the load before each pair).
 """
@@ -120,6 +129,58 @@ def pair(args, a: Path, b: Path) -> dict:
             "load_before": load[0]}
 
 
+def estimate_reliability(packings, kts, order: int, delay: int = 10) -> list[dict]:
+    """Step 3: true / estimated relative energy error of every CG iterate (see above)."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from granfem.methods.refined import relative_estimates
+    from granfem.model.network import build_network
+    from granfem.moduli import evaluate
+    from granfem.packing.io import read_packing
+    from granfem.solvers import schwarz
+    from granfem.solvers.assembly import ContactLaw
+    from granfem.solvers.global_solve import solve_global
+    from granfem.solvers.petsc import GlobalSystem
+
+    lines = []
+    for path in packings:
+        network = build_network(read_packing(path))
+        for kt in kts:
+            system = GlobalSystem(network, ContactLaw(1.0, kt))
+            exact = evaluate(system, solve_global(system, loadings=("K", "G")).fields)
+            matrix, pinned = system.pinned_matrix(0)
+            operator = schwarz.SchwarzOperator(system, order, "symmetric", matrix, pinned)
+            out = {"kind": "estimate", "packing": Path(path).name, "kt": kt, "order": order,
+                   "delay": delay}
+            for name in ("K", "G"):
+                load = system.affine_load(network.dim.loadings[name])
+                x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
+                load.setValues(pinned, np.zeros(len(pinned)))
+                load.assemble()
+                mean_field = 2 * network.area * evaluate(system, {name: None}).energy[name]
+                result = schwarz.conjugate_gradients(matrix, operator, load, x0, mean_field,
+                                                     rtol=1e-12, target=0.0,
+                                                     max_iterations=5000, delay=delay)
+                load.destroy()
+                truth = 2 * network.area * exact.energy[name]
+                true = np.array([(it.energy - truth) / truth for it in result.iterates])
+                rows = relative_estimates(result, delay, mean_field)
+                estimate = np.array([r["energy"] for r in rows])
+                judged = np.array([r["terms"] == delay for r in rows]) & (true > 1e-10)
+                ratio = true[judged] / estimate[judged]
+                out[name] = {"iterations": len(result.iterates) - 1,
+                             "converged": result.converged, "min": float(ratio.min()),
+                             "median": float(np.median(ratio)), "max": float(ratio.max()),
+                             "below": int((ratio < 1 - 1e-6).sum())}
+            print(json.dumps(out), flush=True)
+            lines.append(out)
+            operator.destroy()
+            matrix.destroy()
+            system.destroy()
+    return lines
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -132,11 +193,17 @@ def main(argv=None):
     parser.add_argument("--max-iterations", type=int, default=3000)
     parser.add_argument("--work", type=Path, default=Path("/tmp/bench_refined"))
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--estimate", nargs="+", default=None, metavar="PACKING",
+                        help="step 3 only: the estimate's reliability on these packings")
+    parser.add_argument("--kts", type=float, nargs="+", default=[1e-4, 1e-2, 1.0])
     parser.add_argument("--skip-timing", action="store_true",
                         help="step 1 only (no paired whole-process runs)")
     args = parser.parse_args(argv)
     args.packing = str(Path(args.packing).resolve())
     args.work.mkdir(parents=True, exist_ok=True)
+    if args.estimate:
+        write_lines(args.json, estimate_reliability(args.estimate, args.kts, args.orders[0]))
+        return
     lines = []
     global_scene = scene(args.work, "global", packing=args.packing, kt=args.kt,
                          methods='["global"]')
@@ -172,9 +239,13 @@ def main(argv=None):
                               "route": route, "reported_iteration": rec["reported_iteration"],
                               "reached_error": reached, "estimate": rec["estimate_G"],
                               **timing})
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        with args.json.open("a") as f:
+    write_lines(args.json, lines)
+
+
+def write_lines(path, lines):
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("a") as f:
             for line in lines:
                 f.write(json.dumps(line) + "\n")
 
