@@ -96,7 +96,7 @@ def load_kernels() -> float:
 class Schwarz(IntEnum):
     """What :func:`factor_patches` stores of each patch (granfem.solvers.schwarz)."""
 
-    ADDITIVE = 0     # the whole patch inverse: packed Cholesky factor (or pseudo-inverse)
+    ADDITIVE = 0     # the whole patch inverse: packed (Cholesky-inverted, or pseudo-inverse)
     RESTRICTED = 1   # the centre's d rows of the patch inverse only
 
 

@@ -22,11 +22,11 @@ no relative displacement) and the preconditioners return r_p / K_pp there, so th
 decouples and stays zero; on the other DOFs the pinned matrix is K itself.
 
 Every patch is factorised once (granfem.solvers.patches.factor_patches, C): the additive
-variant keeps the packed Cholesky factor of each A_i (n(n+1)/2 doubles), the restricted one
-only the centre's d rows of A_i^-1 (d n doubles), and each application is a gather, the
-stored triangular solves (or row products) and a scatter. The union of a rank's patches
-reaches (m-1) hops into the other ranks' nodes: one PETSc scatter brings the residual
-there and, for the additive variant, adds the corrections back (SCATTER_REVERSE).
+variant keeps the packed inverse of each A_i (n(n+1)/2 doubles: Cholesky, then the inverse
+from it), the restricted one only the centre's d rows of A_i^-1 (d n doubles), and each
+application is a gather, one pass over the stored rows and a scatter. The union of a
+rank's patches reaches (m-1) hops into the other ranks' nodes: one PETSc scatter brings
+the residual there and, for the additive variant, adds the corrections back (SCATTER_REVERSE).
 
 The conjugate gradient is written out here (petsc4py Vec operations and the PETSc matrix:
 KSPCG does not expose its coefficients) so that every step's alpha_k and (r_k, z_k) give
