@@ -98,11 +98,12 @@ def test_symmetric_energy_bounds_decrease_to_the_exact_value(shared_tmp, kt):
         assert reported["energy_based"] == pytest.approx(row[name], rel=1e-10)
 
 
+@pytest.mark.parametrize("kt", [0.5, 1e-4])
 @pytest.mark.parametrize("order", [1, 2, 3])
-def test_restricted_iterate_zero_is_the_prediction(network, order):
+def test_restricted_iterate_zero_is_the_prediction(network, order, kt):
     """M_r^-1 b from the stored factors equals the sub-assembly kernel's prediction (1e-12
     of its largest entry), and iterate 0 of the restricted FGMRES run has its moduli."""
-    system = GlobalSystem(network, ContactLaw(1.0, 0.5))
+    system = GlobalSystem(network, ContactLaw(1.0, kt))
     try:
         prediction = predict(system, order, loadings=("K", "G"))
         expected = evaluate(system, prediction.fields)
