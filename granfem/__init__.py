@@ -26,3 +26,49 @@ lists the breaches still to fix):
 """
 
 __version__ = "0.1.0"
+
+
+def source_digest(folder) -> str:
+    """A digest of every Python source under ``folder``: its path, size and modification
+    time (a changed file changes it; stat only, no reading: under a millisecond)."""
+    import hashlib
+    from pathlib import Path
+
+    folder = Path(folder)
+    digest = hashlib.sha1()
+    for path in sorted(folder.rglob("*.py")):
+        stat = path.stat()
+        digest.update(f"{path.relative_to(folder).as_posix()} {stat.st_size} "
+                      f"{stat.st_mtime_ns}\n".encode())
+    return digest.hexdigest()[:16]
+
+
+def _numba_cache_dir() -> None:
+    """Keep numba's compiled kernels per version of granfem's sources.
+
+    numba's ``cache=True`` checks only the timestamp of the file that defines a kernel, not
+    of the modules it calls or inlines, so after an update of granfem (a ``git pull``, a
+    merge) a kernel cached against the old code of another module was loaded and crashed
+    the process (segmentation faults in the DEM, seen here). The cache therefore lives in a
+    folder named by :func:`source_digest` of the package (``__pycache__/numba-<digest>``
+    beside this file; the others are removed), read once per process before numba is
+    imported. A ``NUMBA_CACHE_DIR`` of the user's wins."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return
+    here = Path(__file__).resolve().parent
+    home = here / "__pycache__"
+    folder = home / f"numba-{source_digest(here)}"
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    try:
+        for old in home.glob("numba-*"):
+            if old != folder:
+                shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        pass  # a read-only install: numba falls back to a cache of its own choosing
+
+
+_numba_cache_dir()

@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from mpi4py import MPI
@@ -155,3 +156,31 @@ def test_blas_threads_restores_the_count():
             assert lib.openblas_get_num_threads() == 1
     if lib:
         assert lib.openblas_get_num_threads() == before
+
+
+@pytest.mark.serial  # processes of its own
+def test_numba_cache_follows_the_sources(tmp_path):
+    """numba's cache folder is named by a digest of granfem's sources (granfem/__init__.py),
+    so a kernel cached against older code of a module it calls is never loaded (that
+    crashed the DEM after an update); a user's NUMBA_CACHE_DIR wins."""
+    import granfem
+
+    package = Path(granfem.__file__).resolve().parent
+    expected = package / "__pycache__" / f"numba-{granfem.source_digest(package)}"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    probe = "import granfem, os; print(os.environ['NUMBA_CACHE_DIR'])"
+    got = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert Path(got) == expected
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
+    got = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert got == str(tmp_path / "mine")
+    # the digest changes when a module changes, and only then
+    (tmp_path / "pkg" / "sub").mkdir(parents=True)
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 2\n")
+    before = granfem.source_digest(tmp_path / "pkg")
+    assert granfem.source_digest(tmp_path / "pkg") == before
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 3\n")
+    assert granfem.source_digest(tmp_path / "pkg") != before
