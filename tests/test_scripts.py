@@ -58,6 +58,7 @@ RUNS: dict[str, list[str]] = {
     "run.sh": ["bash", "{script}", "--help"],
     "test.sh": ["bash", "-n"],
     "update_references.py": HELP,
+    "experiments/filtering_3d.py": HELP,
     "experiments/frictionless_relaxation_experiments.py": HELP,
     "experiments/history_curves.py": HELP,
     "experiments/isostatic.py": HELP,
