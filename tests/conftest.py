@@ -20,13 +20,15 @@ from pathlib import Path
 import pytest
 from mpi4py import MPI
 
-# The files of the one-rank pass that take longest, longest first (seconds of one file on a
-# quiet 2-core machine, 4 xdist processes, measured 2026-12-17); the others follow in name order.
-LONGEST_FIRST = ("test_mpi_aborts.py",   # 33 s, 2-rank jobs of its own
-                 "test_generate.py",     # 28 s, regenerates the shipped 2,000-disk packings
-                 "test_hostile_inputs.py",  # 26 s, one process per case
-                 "test_extremes.py", "test_rigidity.py", "test_threads.py", "test_dem.py",
-                 "test_scripts.py", "test_prestress.py")
+# The files of the one-rank pass that take longest, longest first (whole files, from
+# --durations of the one-rank pass, 2026-12-18); the others follow in name order.
+LONGEST_FIRST = ("test_extremes_3d.py",  # 2,000-sphere packings from kt = 0 to 1e4
+                 "test_mpi_aborts.py",   # 2-rank jobs of its own
+                 "test_generate.py",     # regenerates the shipped 2,000-disk packings
+                 "test_rigidity.py",     # dense spectra of the shipped loose packing, 3D
+                 "test_hostile_inputs.py",  # one process per case
+                 "test_three_d.py", "test_extremes.py", "test_filtering_3d.py",
+                 "test_threads.py", "test_dem.py", "test_scripts.py", "test_prestress.py")
 
 
 def serial_file(path: Path) -> bool:
