@@ -56,8 +56,10 @@ def quick(tmp_path_factory):
 
 
 def digests() -> dict:
+    """The digests of the 2,000-disk packings the quick scenes read (named by Γ: G353, ...;
+    inputs/ also holds 2,000 spheres, which no paper scene reads)."""
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()[:16]
-            for p in sorted((ROOT / "inputs").glob("packing_*_N2000.h5"))}
+            for p in sorted((ROOT / "inputs").glob("packing_G*_N2000.h5"))}
 
 
 def checked_numbers(summary: dict) -> dict:
