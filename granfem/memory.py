@@ -13,6 +13,12 @@ peak resident memory of one rank by ``/usr/bin/time -v`` at 2,000, 8,000 and 32,
 DOFs) or per contact (pairs, images, forces, element matrices); the calibration packings
 have M / N = 1.93 (Γ = 4.08 before filtering).
 
+In 3D the global solve's cost is not linear: a sparse factor's fill grows with the
+separators of a 3D network (n^(2/3) nodes against n^(1/2) in 2D), so it is a power law in
+the DOFs D of the global system, c D^b, fitted on the real code path
+(``scripts/bench_3d.py global``: ``scripts/results/bench_3d_global.jsonl``; :data:`GLOBAL_FILL`).
+The 2D cost stays the per-row one.
+
 The estimate is a floor for a refusal, not a promise: a scene is refused when it surely
 cannot fit; one that is accepted may still be tight when other programs use the memory.
 """
@@ -36,6 +42,11 @@ BASE_BYTES = 105e6                # the interpreter, numpy, scipy, mpi4py, petsc
 READ_BYTES_PER_ROW = 130.0        # read, validate, tile, filter, network: on every rank
 GLOBAL_BYTES_PER_ROW = 1900.0     # the global system, MUMPS's factor and the solves
 SUBASSEMBLY_BYTES_PER_ROW = 700.0  # the system's rows, the union CSR, the loads, the fields
+# -- the global solve in 3D (scripts/bench_3d.py global; one rank, MUMPS LDL^T with the
+# default ordering (AMD), perturbed FCC lattices with 70 % of their contacts, z = 8.4):
+# peak RSS minus start-up and the network's rows against the DOFs D (3 per sphere with
+# kt = 0, 6 with rotations), per rank: c D^b. FILL_MEASURED_S (below) are the measurements.
+GLOBAL_FILL = {3: (326.0, 1.43)}  # d -> (c bytes, b) of c D^b
 PATCH_NODE_BYTES = 16.0           # each inner node of each owned patch's hop set (2 int64)
 PATCH_NODES_PER_ORDER2 = 3.2      # max N(p; m) over a packing <= 1 + 3.2 m^2 (measured on the
                                   # 2,000-disk G353, G408, G429 at m = 2-12: up to 3.08 m^2)
@@ -90,16 +101,28 @@ def patch_nodes(order: int, n_particles: int) -> int:
     return int(min(n_particles, 1 + PATCH_NODES_PER_ORDER2 * float(order) ** 2))
 
 
+def global_solve_bytes(n: int, m: int, dim: int | None, global_dofs_per_node: int | None
+                       ) -> float:
+    """Bytes of the global solve over all ranks: ``GLOBAL_FILL``'s power law in the DOFs
+    where the dimension ``dim`` has one (3D), else the per-row cost (2D)."""
+    if dim in GLOBAL_FILL and global_dofs_per_node:
+        coeff, exponent = GLOBAL_FILL[dim]
+        return coeff * (float(n) * global_dofs_per_node) ** exponent
+    return GLOBAL_BYTES_PER_ROW * (float(n) + float(m))
+
+
 def estimate(n: int, m: int, methods, orders=(), exact: bool = False, ranks: int = 1,
-             read_bytes: float | None = None, *, dofs_per_node: int) -> Estimate:
-    """Bytes per rank of a run on ``n`` particles and ``m`` contacts (after tiling), whose
-    nodes have ``dofs_per_node`` DOFs (granfem.model.dimension)."""
+             read_bytes: float | None = None, *, dofs_per_node: int, dim: int | None = None,
+             global_dofs_per_node: int | None = None) -> Estimate:
+    """Bytes per rank of a run on ``n`` particles and ``m`` contacts (after tiling) in
+    dimension ``dim``, whose nodes have ``dofs_per_node`` DOFs with rotations and
+    ``global_dofs_per_node`` in the global system (granfem.model.dimension)."""
     rows = float(n) + float(m)
     parts = {"start-up": BASE_BYTES,
              "packing and network": READ_BYTES_PER_ROW * rows if read_bytes is None
              else max(read_bytes, READ_BYTES_PER_ROW * rows)}
     if "global" in methods or exact:
-        parts["global solve"] = GLOBAL_BYTES_PER_ROW * rows / ranks
+        parts["global solve"] = global_solve_bytes(n, m, dim, global_dofs_per_node) / ranks
     if "subassembly" in methods and orders:
         worst = max(orders, key=lambda o: patch_nodes(o, n))
         k = patch_nodes(worst, n)

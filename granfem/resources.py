@@ -109,9 +109,11 @@ def check_scene(scene: dict, ranks: int = 1, source="scene") -> Estimate:
                          f"{max(orders)}")
     if scene["packing"]["generate"] is not None:  # the DEM runs first (rank 0, or LAMMPS)
         check_generation(n // copies, source="packing.generate")
+    rotations = any(kt > 0 for kt in scene["contact"]["kt_over_kn"])
     need = estimate(n, m, an["methods"], orders, an["compare_exact"], ranks,
                     None if read_bytes is None else read_bytes * copies,
-                    dofs_per_node=max_dofs_per_node(d))
+                    dofs_per_node=max_dofs_per_node(d), dim=d,
+                    global_dofs_per_node=dimension(d).dofs_per_node(rotations=rotations))
     tile = scene["packing"]["tile"]
     tiled = f" tiled {' x '.join(map(str, tile))}" if copies != 1 else ""
     key = "packing.tile" if copies != 1 else (

@@ -489,8 +489,8 @@ def cmd_table(args):
         for r in sorted(sub, key=lambda r: (r["kt_over_kn"], r["particles"], r["method"])):
             out.append(f"| {r['packing']} | {r['particles']:,} | {r['kt_over_kn']:g} | "
                        f"{r['ranks']} | {r['method']} | {r['wall_s']:.1f} | "
-                       f"{r.get('cpu_s', 0):.1f} | {r['peak_rss_mb']:.0f} | {err(r, 'K')} | {err(r, 'G')} | "
-                       f"{r['load_before']:.1f} |")
+                       f"{r.get('cpu_s', 0):.1f} | {r['peak_rss_mb']:.0f} | {err(r, 'K')} | "
+                       f"{err(r, 'G')} | {r['load_before']:.1f} |")
     out += crossover_tables(plain, args.clock)
     print("\n".join(out))
 
@@ -498,9 +498,9 @@ def cmd_table(args):
 def crossover_tables(rows, clock: str = "cpu_s") -> list[str]:
     """Per kt and rank count: each method's whole-process time (``clock``: ``cpu_s``, the
     CPU seconds of all ranks, robust on a shared machine, or ``wall_s``) against N (fitted
-    as a power law over the sizes measured), the N from which a sub-assembly order is cheaper than the
-    global solve (the crossing of the two fits), and the cheapest method within each target
-    error (errors from the rows where the exact value was known)."""
+    as a power law over the sizes measured), the N from which a sub-assembly order is
+    cheaper than the global solve (the crossing of the two fits), and the cheapest method
+    within each target error (errors from the rows where the exact value was known)."""
     out = []
     for kt in sorted({r["kt_over_kn"] for r in rows}):
         for ranks in sorted({r["ranks"] for r in rows}):

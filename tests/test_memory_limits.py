@@ -209,3 +209,74 @@ def test_a_lammps_dump_is_sized_from_its_announced_count(tmp_path, machine_24gb)
         quickly(resources.check_scene, scenes.load(tmp_path / "s.toml"))
     assert info.value.field == "packing.file" and "1,000,000,000 particles" in \
         info.value.expected
+
+
+# -- 3D: the global solve's fill is a power law in the DOFs (memory.GLOBAL_FILL) -----------
+
+def announced_packing(path: Path, n: int, m: int, d: int) -> Path:
+    """A packing file announcing ``n`` particles and ``m`` contacts in dimension ``d``
+    (chunked datasets never written: kilobytes on disk, its header says the sizes)."""
+    with h5py.File(path, "w") as f:
+        f["box"] = np.full(d, 100.0)
+        f.create_dataset("x", shape=(n, d), dtype="f8", chunks=True)
+        f.create_dataset("r", shape=(n,), dtype="f8", chunks=True)
+        f.create_dataset("contacts", shape=(m, 2), dtype="i8", chunks=True)
+        f.create_dataset("shift", shape=(m, d), dtype="i8", chunks=True)
+    return path
+
+
+def global_scene(tmp_path, n, m, d, kt) -> dict:
+    announced_packing(tmp_path / f"p{d}.h5", n, m, d)
+    (tmp_path / f"s{d}.toml").write_text(f'[packing]\nfile = "p{d}.h5"\n[contact]\n'
+                                         f'kt_over_kn = [{kt}]\n[analysis]\n'
+                                         'methods = ["global"]\n')
+    return scenes.load(tmp_path / f"s{d}.toml")
+
+
+def measured_3d_global():
+    """The one-rank 3D global solves of scripts/bench_3d.py (default solver)."""
+    path = ROOT / "scripts" / "results" / "bench_3d_global.jsonl"
+    rows = [json.loads(s) for s in path.read_text().splitlines() if s.strip()]
+    return [r for r in rows if r.get("status") == "ok" and r["ranks"] == 1
+            and r["method"] == "global" and "solver" not in r and r["source"] == "fcc"]
+
+
+def test_the_3d_estimate_matches_the_3d_global_runs():
+    """GLOBAL_FILL reproduces the peak memory of the measured 3D global solves (kt = 0 and
+    kt/kn = 0.5, 2,000-43,000 spheres) to 20 %: the 2D per-row cost is 4-9x low there."""
+    rows = measured_3d_global()
+    assert len(rows) >= 6 and {r["kt_over_kn"] for r in rows} == {0.0, 0.5}
+    for row in rows:
+        rotations = row["kt_over_kn"] > 0
+        kwargs = dict(dofs_per_node=resources.max_dofs_per_node(3), dim=3,
+                      global_dofs_per_node=row["dofs"] // row["particles"])
+        assert kwargs["global_dofs_per_node"] == (6 if rotations else 3)
+        need = memory.estimate(row["particles"], row["contacts"], ["global"], **kwargs).total
+        measured = row["peak_rss_mb"] * 2**20
+        assert abs(need / measured - 1) < 0.20, (row["packing"], row["kt_over_kn"],
+                                                 need / 1e6, measured / 1e6)
+
+
+def test_a_3d_global_solve_beyond_the_machine_is_refused_in_one_line(tmp_path, machine_24gb):
+    """300,000 spheres with rotations (1.8 million DOFs) need far more than 24 GB in 3D and
+    are refused from the header; the same sizes as disks (linear fill) fit."""
+    n, m = 300_000, 1_300_000
+    with pytest.raises(InputError) as info:
+        quickly(resources.check_scene, global_scene(tmp_path, n, m, 3, 0.5))
+    message = str(info.value)
+    assert info.value.field == "packing.file" and "\n" not in message
+    assert "300,000 particles" in message and "global solve" in message
+    assert "GB per rank" in message and "the machine has 24" in message
+    need_2d = quickly(resources.check_scene, global_scene(tmp_path, n, m, 2, 0.5))
+    assert need_2d.total < GB24
+
+
+def test_a_3d_scene_without_rotations_counts_three_dofs_per_sphere(tmp_path, machine_24gb):
+    """kt = 0 leaves the rotations out of the global system: half the DOFs, and the
+    estimate of the global solve falls by 2^b (b the fitted exponent)."""
+    n, m = 100_000, 420_000
+    with_rotations = resources.check_scene(global_scene(tmp_path, n, m, 3, 0.5))
+    central = resources.check_scene(global_scene(tmp_path, n, m, 3, 0.0))
+    exponent = memory.GLOBAL_FILL[3][1]
+    ratio = with_rotations.parts["global solve"] / central.parts["global solve"]
+    assert ratio == pytest.approx(2.0 ** exponent, rel=1e-12)
