@@ -8,15 +8,17 @@ import math
 
 import numpy as np
 
+from granfem.model.dimension import PLANE, dimension
 from granfem.model.equilibrium import residual
 from granfem.packing.filtering import filter_contacts
 from granfem.packing.io import Packing
 
+D = PLANE  # the 2D generator's packings: forces (N, D), stress (D, D), t = (-n_2, n_1)
 SLIDING_RTOL = 1e-9  # a contact with |ft| >= (1 - SLIDING_RTOL) mu fn is sliding
 
 
 def stored_contact_forces(packing: Packing):
-    """(F (N, 2), T (N,), sigma (2, 2)): resultant forces and moments on the particles and
+    """(F (N, D), T (N,), sigma (D, D)): resultant forces and moments on the particles and
     the stress (Eq. 2) from the file's stored forces ``fn``, ``ft`` (None if absent)."""
     if "fn" not in packing.extra or "ft" not in packing.extra:
         return None
@@ -28,7 +30,7 @@ def stored_contact_forces(packing: Packing):
     f = -fn[:, None] * n + ft[:, None] * t  # on p by q
     p, q = packing.contacts.T
     N = packing.n_particles
-    F = np.zeros((N, 2))
+    F = np.zeros((N, D))
     np.add.at(F, p, f)
     np.add.at(F, q, -f)
     T = np.zeros(N)
@@ -44,7 +46,7 @@ def packing_statistics(packing: Packing) -> dict:
     contact, the paper's count; and after filtering), filtering, fabric; with stored forces
     also the pressure, stress, Section 4's residual and the sliding contacts."""
     N = packing.n_particles
-    fr = filter_contacts(N, packing.contacts)
+    fr = filter_contacts(N, packing.contacts, dimension(packing.dim))
     m_all = packing.n_contacts
     m_kept = int(fr.keep.sum())
     n_active = int(fr.active.sum())
@@ -84,7 +86,7 @@ def packing_statistics(packing: Packing) -> dict:
 
 def _force_statistics(packing: Packing, F, T, sigma) -> dict:
     fn, ft = packing.extra["fn"], packing.extra["ft"]
-    pressure = float(-(sigma[0, 0] + sigma[1, 1]) / 2)
+    pressure = float(-np.trace(sigma) / D)
     res_f, res_t = residual(F, T, fn, packing.r.mean())
     out = {
         "pressure": pressure,
@@ -112,7 +114,8 @@ def contact_distribution(packing: Packing, bins_deg=1.0, filtered=True):
     """E(theta) on [0, 2 pi) with ``bins_deg`` bins; each contact counted at theta and theta+pi."""
     l = packing.branch()
     if filtered:
-        l = l[filter_contacts(packing.n_particles, packing.contacts).keep]
+        l = l[filter_contacts(packing.n_particles, packing.contacts,
+                              dimension(packing.dim)).keep]
     th = np.mod(np.arctan2(l[:, 1], l[:, 0]), 2 * np.pi)
     th = np.concatenate([th, np.mod(th + np.pi, 2 * np.pi)])
     nb = int(round(360 / bins_deg))

@@ -139,6 +139,13 @@ class Dimension:
         return 1 + (self.d - 1 if rotations else 0)
 
     @property
+    def holding_contacts(self) -> int:
+        """The fewest contacts that hold a particle whose neighbours are fixed: d, with or
+        without k_t (d normals span the translations; d contact points fix a rigid body,
+        fewer leave it turning about their span: docs/filtering_3d.md). Section 4's filter."""
+        return self.d
+
+    @property
     def particles(self) -> str:
         """What the particles are called: disks in 2D, spheres in 3D."""
         return _PARTICLES[self.d]
@@ -261,6 +268,12 @@ class Dimension:
         d = self.d
         below = (d - 1) * d * bulk + 2.0 * shear
         return (d * bulk - 2.0 * shear) / below if below != 0 else float("nan")
+
+    @property
+    def poisson_range(self) -> tuple[float, float]:
+        """The nu of K >= 0, G >= 0: from -1 (K = 0) to 1 / (d - 1) (G = 0); [-1, 1] in 2D,
+        [-1, 1/2] in 3D."""
+        return -1.0, 1.0 / (self.d - 1)
 
     def young_modulus(self, bulk: float, shear: float) -> float:
         """Y = 2 G (1 + nu) = 2 d^2 K G / ((d - 1) d K + 2 G): Eq. 20's 4KG/(K + G) in 2D."""
