@@ -28,7 +28,8 @@ Commands:
     # (b) solvers and orderings on one matrix (MUMPS ICNTL(7), CHOLMOD, CG + GAMG, hypre)
     python scripts/bench_3d.py solvers --source fcc --sizes 14 --kt 0.5 \\
         --json scripts/results/bench_3d_solvers.jsonl
-    # (c) the sub-assembly m = 1..4, errors against the global rows of the same packing
+    # (c) the sub-assembly m = 1..4 (errors against the global rows of the same packing,
+    # from --exact here, or joined by ``table``)
     python scripts/bench_3d.py sub --source fcc --sizes 14 18 --orders 1 2 3 4 --kt 0.5 \\
         --exact scripts/results/bench_3d_global.jsonl --json scripts/results/bench_3d_sub.jsonl
     # a paired ratio: the sub-assembly scene against the global scene (shared/tools/pairtime.py)
@@ -329,18 +330,8 @@ def cmd_solvers(args):
                     emit(args.json, row)
 
 
-def exact_rows(paths) -> dict:
-    """(packing, kt) -> (K, G) of the global rows in the JSON lines ``paths``."""
-    exact = {}
-    for row in load_rows(paths or []):
-        if row.get("method") == "global" and row.get("status") == "ok" and "K" in row and \
-                row.get("solver") in (None, "mumps-amd", "mumps-amf"):
-            exact[(row["packing"], row["kt_over_kn"])] = (row["K"], row["G"])
-    return exact
-
-
 def cmd_sub(args):
-    exact = exact_rows(args.exact)
+    exact = [r for r in load_rows(args.exact or []) if r.get("status") == "ok"]
     for size in args.sizes:
         path, tile, label = packing_of(args, size)
         for kt in args.kt:
@@ -352,18 +343,7 @@ def cmd_sub(args):
                                        args.timeout)
                     name = f"m{order}" if order else method
                     row = base_row(args, label, tile, size, kt, ranks, name, result)
-                    # the exact value of the same packing; for a tiled packing any tiling's
-                    ref = exact.get((label, kt)) or next(
-                        (v for (p, k), v in exact.items() if k == kt and args.source ==
-                         "jammed" and p.startswith("jammed2000_t")), None)
-                    if ref and "K" in row:
-                        for suffix, (k, g) in (("stress", (row["K"], row["G"])),
-                                               ("energy", (row.get("K_energy"),
-                                                           row.get("G_energy")))):
-                            if k is not None:
-                                row[f"err_K_{suffix}"] = (k - ref[0]) / ref[0]
-                                row[f"err_G_{suffix}"] = (g - ref[1]) / ref[1]
-                    emit(args.json, row)
+                    emit(args.json, with_errors(exact + [row])[-1])
 
 
 def cmd_pair(args):
@@ -435,8 +415,34 @@ def exponent(x, y) -> float:
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
 
+def with_errors(rows: list[dict]) -> list[dict]:
+    """Each sub-assembly and mean-field row with its errors against the global solve of the
+    same packing and kt in ``rows`` (a tiled jammed packing: any tiling's), where missing."""
+    exact = {}
+    for row in rows:
+        if row.get("method") == "global" and "K" in row and row.get("solver") in (
+                None, "mumps-amd", "mumps-amf"):
+            exact[(row["packing"], row["kt_over_kn"])] = (row["K"], row["G"])
+            if row["source"] == "jammed":
+                exact[("jammed", row["kt_over_kn"])] = (row["K"], row["G"])
+    for row in rows:
+        if row.get("method") in (None, "global") or "K" not in row or "err_K_stress" in row:
+            continue
+        ref = exact.get((row["packing"], row["kt_over_kn"])) or exact.get(
+            (row["source"], row["kt_over_kn"]))
+        if ref is None:
+            continue
+        for suffix, (k, g) in (("stress", (row["K"], row["G"])),
+                               ("energy", (row.get("K_energy"), row.get("G_energy")))):
+            if k is not None:
+                row[f"err_K_{suffix}"] = (k - ref[0]) / ref[0]
+                row[f"err_G_{suffix}"] = (g - ref[1]) / ref[1]
+    return rows
+
+
 def cmd_table(args):
-    rows = [r for r in load_rows(args.files) if r.get("status") == "ok" and "pair" not in r]
+    rows = with_errors([r for r in load_rows(args.files)
+                        if r.get("status") == "ok" and "pair" not in r])
     plain = [r for r in rows if "solver" not in r]
     out = []
     glob = [r for r in plain if r["method"] == "global"]
@@ -491,43 +497,69 @@ def cmd_table(args):
                        f"{r['ranks']} | {r['method']} | {r['wall_s']:.1f} | "
                        f"{r.get('cpu_s', 0):.1f} | {r['peak_rss_mb']:.0f} | {err(r, 'K')} | "
                        f"{err(r, 'G')} | {r['load_before']:.1f} |")
-    out += crossover_tables(plain, args.clock)
+    out += crossover_tables(plain, args.clock, args.fit_from)
     print("\n".join(out))
 
 
-def crossover_tables(rows, clock: str = "cpu_s") -> list[str]:
+FIT_FROM = 10_000  # particles: the fits use the sizes from here (start-up dominates below)
+
+
+def fit(points, fit_from: int = FIT_FROM):
+    """(b, log a) of t = a N^b over the points with N >= fit_from (the two largest if fewer
+    than two are), or None."""
+    pts = sorted(points)
+    big = [p for p in pts if p[0] >= fit_from]
+    big = big if len(big) >= 2 else pts[-2:]
+    if len(big) < 2:
+        return None
+    n, t = np.array(big, dtype=float).T
+    return tuple(np.polyfit(np.log(n), np.log(t), 1))
+
+
+def crossover(points: dict, glob: dict, fits: dict, method: str) -> str:
+    """The N from which ``method`` is cheaper than the global solve: at the sizes where both
+    were measured, else where the two fits cross (extrapolated)."""
+    common = sorted(set(points) & set(glob))
+    cheaper = [points[n] < glob[n] for n in common]
+    if common and all(cheaper):
+        return f"at every N measured (from {common[0]:,})"
+    if common and cheaper[-1]:
+        k = max(i for i, c in enumerate(cheaper) if not c) + 1
+        return f"{common[k]:,} (measured)"
+    (s, i), (gs, gi) = fits[method], fits["global"]
+    if s >= gs:
+        return "never (grows as fast)"
+    return f"{float(np.exp((i - gi) / (gs - s))):,.0f} (fits crossed)"
+
+
+def crossover_tables(rows, clock: str = "cpu_s", fit_from: int = FIT_FROM) -> list[str]:
     """Per kt and rank count: each method's whole-process time (``clock``: ``cpu_s``, the
-    CPU seconds of all ranks, robust on a shared machine, or ``wall_s``) against N (fitted
-    as a power law over the sizes measured), the N from which a sub-assembly order is
-    cheaper than the global solve (the crossing of the two fits), and the cheapest method
-    within each target error (errors from the rows where the exact value was known)."""
+    CPU seconds of all ranks, robust on a shared machine, or ``wall_s``) against N (a power
+    law fitted over N >= fit_from), the N from which each method is cheaper than the global
+    solve, and the cheapest method within each target error at N = 10^4, 10^5, 10^6 (the
+    largest stress-based error over the sizes where the exact value was known; times from
+    the fits, extrapolated beyond the sizes measured)."""
     out = []
     for kt in sorted({r["kt_over_kn"] for r in rows}):
         for ranks in sorted({r["ranks"] for r in rows}):
             sel = [r for r in rows if r["kt_over_kn"] == kt and r["ranks"] == ranks]
-            fits = {}
-            for method in sorted({r["method"] for r in sel}):
-                pts = sorted((r["particles"], r[clock]) for r in sel
-                             if r["method"] == method and r.get(clock))
-                if len(pts) >= 2:
-                    n, t = np.array(pts, dtype=float).T
-                    slope, icept = np.polyfit(np.log(n), np.log(t), 1)
-                    fits[method] = (slope, icept, n.min(), n.max())
+            points = {}
+            for r in sel:
+                if r.get(clock):
+                    points.setdefault(r["method"], {})[r["particles"]] = r[clock]
+            fits = {m: f for m, pts in points.items() if (f := fit(pts.items(), fit_from))}
             if "global" not in fits:
                 continue
-            out += [f"\n**kt/kn = {kt:g}, {ranks} rank(s): whole-process {clock} ~ a N^b and "
-                    "the crossover with the global solve**\n",
-                    "| method | b | fitted over N | cheaper than global from N |",
+            out += [f"\n**kt/kn = {kt:g}, {ranks} rank(s): whole-process {clock} ~ a N^b "
+                    f"(fitted from N = {fit_from:,}), crossover with the global solve**\n",
+                    "| method | b | N measured | cheaper than the global solve from N |",
                     "|---|---|---|---|"]
-            gs, gi = fits["global"][:2]
-            for method, (s, i, lo, hi) in fits.items():
-                cross = ""
-                if method != "global":
-                    if s < gs:
-                        cross = f"{float(np.exp((i - gi) / (gs - s))):,.0f}"
-                    else:
-                        cross = "never (grows as fast)"
-                out.append(f"| {method} | {s:.2f} | {lo:,.0f}-{hi:,.0f} | {cross} |")
+            for method in sorted(fits, key=lambda m: (m != "global", m)):
+                cross = "" if method == "global" else crossover(
+                    points[method], points["global"], fits, method)
+                sizes = sorted(points[method])
+                out.append(f"| {method} | {fits[method][0]:.2f} | {sizes[0]:,}-{sizes[-1]:,} "
+                           f"| {cross} |")
             errors = {}
             for r in sel:
                 if r.get("err_G_stress") is not None:
@@ -538,7 +570,7 @@ def crossover_tables(rows, clock: str = "cpu_s") -> list[str]:
             worst = {m: tuple(max(e[k] for e in v) for k in (0, 1)) for m, v in errors.items()}
             worst["global"] = (0.0, 0.0)
             out += [f"\n**kt/kn = {kt:g}, {ranks} rank(s): cheapest method within a target "
-                    "(largest stress-based error over the sizes measured; time from the fits)**\n",
+                    f"error ({clock} from the fits; * beyond the sizes measured)**\n",
                     "| N | target | K | G |", "|---|---|---|---|"]
             for n in (1e4, 1e5, 1e6):
                 for target in TARGETS:
@@ -547,7 +579,11 @@ def crossover_tables(rows, clock: str = "cpu_s") -> list[str]:
                         ok = [(float(np.exp(fits[m][1]) * n ** fits[m][0]), m)
                               for m in fits if m in worst and worst[m][q] <= target]
                         best = min(ok) if ok else None
-                        cells.append(f"{best[1]} ({best[0]:.0f} s)" if best else "")
+                        if best is None:
+                            cells.append("")
+                            continue
+                        beyond = "*" if n > max(points[best[1]]) else ""
+                        cells.append(f"{best[1]} ({best[0]:.3g} s{beyond})")
                     out.append(f"| {n:,.0f} | {100 * target:.0f} % | {cells[0]} | {cells[1]} |")
     return out
 
@@ -562,6 +598,8 @@ def main(argv=None):
     table.add_argument("files", nargs="+")
     table.add_argument("--clock", choices=("cpu_s", "wall_s"), default="cpu_s",
                        help="the time the fits use (default: CPU seconds of all ranks)")
+    table.add_argument("--fit-from", type=int, default=FIT_FROM,
+                       help="fit the growth over N from this many particles")
     for name in ("global", "solvers", "sub", "pair", "tiny"):
         p = sub.add_parser(name)
         p.add_argument("--json", help="append JSON lines here")
