@@ -16,7 +16,8 @@ have M / N = 1.93 (Γ = 4.08 before filtering).
 In 3D the global solve's cost is not linear: a sparse factor's fill grows with the
 separators of a 3D network (n^(2/3) nodes against n^(1/2) in 2D), so it is a power law in
 the DOFs D of the global system, c D^b, fitted on the real code path
-(``scripts/bench_3d.py global``: ``scripts/results/bench_3d_global.jsonl``; :data:`GLOBAL_FILL`).
+(``scripts/bench_3d.py global``: ``scripts/results/bench_3d_global.jsonl``;
+:data:`GLOBAL_FILL`).
 The 2D cost stays the per-row one.
 
 The estimate is a floor for a refusal, not a promise: a scene is refused when it surely
@@ -42,11 +43,15 @@ BASE_BYTES = 105e6                # the interpreter, numpy, scipy, mpi4py, petsc
 READ_BYTES_PER_ROW = 130.0        # read, validate, tile, filter, network: on every rank
 GLOBAL_BYTES_PER_ROW = 1900.0     # the global system, MUMPS's factor and the solves
 SUBASSEMBLY_BYTES_PER_ROW = 700.0  # the system's rows, the union CSR, the loads, the fields
-# -- the global solve in 3D (scripts/bench_3d.py global; one rank, MUMPS LDL^T with the
-# default ordering (AMD), perturbed FCC lattices with 70 % of their contacts, z = 8.4):
-# peak RSS minus start-up and the network's rows against the DOFs D (3 per sphere with
-# kt = 0, 6 with rotations), per rank: c D^b. FILL_MEASURED_S (below) are the measurements.
-GLOBAL_FILL = {3: (326.0, 1.43)}  # d -> (c bytes, b) of c D^b
+# -- the global solve in 3D (scripts/bench_3d.py global: scripts/results/bench_3d_global.jsonl;
+# one rank, MUMPS LDL^T with the default ordering, AMD; perturbed FCC lattices keeping 70 % of
+# their contacts, z = 8.4): max RSS minus start-up and the network's rows, against the DOFs D
+# of the global system, c D^b, fitted per DOFs per node (6 with rotations fill more than 3
+# at equal D: fewer, denser nodes). Measured at kt = 0 (3 DOFs): 4,000 / 10,976 / 23,328
+# spheres: 269 / 859 / 2,096 MB; kt/kn = 0.5 (6 DOFs): 2,048 / 4,000 / 6,912 spheres:
+# 340 / 713 / 1,372 MB (2D's 1,900 B per row would say 105-165 MB above start-up).
+GLOBAL_FILL = {(3, 3): (314.0, 1.41),  # (d, DOFs per node) -> (c bytes, b) of c D^b
+               (3, 6): (605.0, 1.37)}
 PATCH_NODE_BYTES = 16.0           # each inner node of each owned patch's hop set (2 int64)
 PATCH_NODES_PER_ORDER2 = 3.2      # max N(p; m) over a packing <= 1 + 3.2 m^2 (measured on the
                                   # 2,000-disk G353, G408, G429 at m = 2-12: up to 3.08 m^2)
@@ -104,9 +109,10 @@ def patch_nodes(order: int, n_particles: int) -> int:
 def global_solve_bytes(n: int, m: int, dim: int | None, global_dofs_per_node: int | None
                        ) -> float:
     """Bytes of the global solve over all ranks: ``GLOBAL_FILL``'s power law in the DOFs
-    where the dimension ``dim`` has one (3D), else the per-row cost (2D)."""
-    if dim in GLOBAL_FILL and global_dofs_per_node:
-        coeff, exponent = GLOBAL_FILL[dim]
+    where the dimension ``dim`` and its nodes' DOFs have one (3D), else the per-row cost
+    (2D)."""
+    if (dim, global_dofs_per_node) in GLOBAL_FILL:
+        coeff, exponent = GLOBAL_FILL[dim, global_dofs_per_node]
         return coeff * (float(n) * global_dofs_per_node) ** exponent
     return GLOBAL_BYTES_PER_ROW * (float(n) + float(m))
 

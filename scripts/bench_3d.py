@@ -470,13 +470,16 @@ def cmd_table(args):
                     f"{name} {value:.2f}" for name, value in slopes.items()))
     solvers = [r for r in rows if "solver" in r]
     if solvers:
-        out += ["\n**solvers on one matrix**\n",
-                "| packing | kt/kn | ranks | solver | ordering used | whole process s | "
-                "peak MB per rank | iterations | dev G | load |", "|" + "---|" * 10]
+        out += ["\n**solvers on one matrix** (iterations: the most over the loadings)\n",
+                "| packing | kt/kn | ranks | solver | ordering used | whole process s | CPU s | "
+                "peak MB per rank | factor entries | iterations | dev G | load |",
+                "|" + "---|" * 12]
         for r in solvers:
+            its = r.get("iterations") or {}
             out.append(f"| {r['packing']} | {r['kt_over_kn']:g} | {r['ranks']} | {r['solver']} | "
                        f"{r.get('ordering_name', '')} | {r['wall_s']:.1f} | "
-                       f"{r['peak_rss_mb']:.0f} | {r.get('iterations')} | "
+                       f"{r.get('cpu_s', 0):.1f} | {r.get('peak_rss_mb') or 0:.0f} | "
+                       f"{r.get('factor_entries', 0):.3g} | {max(its.values(), default='')} | "
                        f"{r.get('dev_G', float('nan')):.1e} | {r['load_before']:.1f} |")
     sub = [r for r in plain if r["method"] != "global"]
     if sub:

@@ -268,17 +268,20 @@ def test_a_3d_global_solve_beyond_the_machine_is_refused_in_one_line(tmp_path, m
     message = str(info.value)
     assert info.value.field == "packing.file" and "\n" not in message
     assert "300,000 particles" in message and "global solve" in message
-    assert "GB per rank" in message and "the machine has 24" in message
+    assert "GB per rank" in message and "the machine has 25.8 GB" in message
     need_2d = quickly(resources.check_scene, global_scene(tmp_path, n, m, 2, 0.5))
     assert need_2d.total < GB24
 
 
 def test_a_3d_scene_without_rotations_counts_three_dofs_per_sphere(tmp_path, machine_24gb):
-    """kt = 0 leaves the rotations out of the global system: half the DOFs, and the
-    estimate of the global solve falls by 2^b (b the fitted exponent)."""
-    n, m = 100_000, 420_000
-    with_rotations = resources.check_scene(global_scene(tmp_path, n, m, 3, 0.5))
-    central = resources.check_scene(global_scene(tmp_path, n, m, 3, 0.0))
-    exponent = memory.GLOBAL_FILL[3][1]
-    ratio = with_rotations.parts["global solve"] / central.parts["global solve"]
-    assert ratio == pytest.approx(2.0 ** exponent, rel=1e-12)
+    """kt = 0 leaves the rotations out of the global system: 3 DOFs per sphere and the
+    3-DOF law, against 6 and the 6-DOF law with rotations; disks keep the per-row cost."""
+    n, m = 20_000, 84_000
+    for kt, dofs in ((0.5, 6), (0.0, 3)):
+        need = resources.check_scene(global_scene(tmp_path, n, m, 3, kt))
+        coeff, exponent = memory.GLOBAL_FILL[3, dofs]
+        assert need.parts["global solve"] == pytest.approx(coeff * (n * dofs) ** exponent,
+                                                           rel=1e-12)
+    need_2d = resources.check_scene(global_scene(tmp_path, n, m, 2, 0.5))
+    assert need_2d.parts["global solve"] == pytest.approx(
+        memory.GLOBAL_BYTES_PER_ROW * (n + m), rel=1e-12)

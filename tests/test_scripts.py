@@ -42,6 +42,7 @@ HELP = ["--help"]
 
 # how each file under scripts/ is run: arguments of a Python script, or a shell command
 RUNS: dict[str, list[str]] = {
+    "bench_3d.py": HELP,
     "bench_dem_step.py": HELP,
     "bench_generate.py": HELP,
     "bench_global.py": HELP,
@@ -72,7 +73,8 @@ RUNS: dict[str, list[str]] = {
 # what the output of a run that is not --help must hold
 OUTPUT = {"measure_memory.py": '"status": 0,'}
 # runs at a tiny size as well as --help: (name, arguments, text the output must hold)
-TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135")]
+TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135"),
+        ("bench_3d.py", ["tiny"], "global K, G = 0.939669, 0.989322; m = 1 K, G = 0.940174")]
 
 pytestmark = pytest.mark.serial  # the scripts start their own processes: one rank
 
