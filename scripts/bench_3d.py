@@ -446,7 +446,9 @@ def cmd_table(args):
     plain = [r for r in rows if "solver" not in r]
     out = []
     glob = [r for r in plain if r["method"] == "global"]
-    for dim_rows, title in ((glob, "global solve (MUMPS, default ordering)"),):
+    for source in sorted({r["source"] for r in glob}):
+        dim_rows = [r for r in glob if r["source"] == source]
+        title = f"global solve (MUMPS, default ordering), {source}"
         for kt in sorted({r["kt_over_kn"] for r in dim_rows}):
             for ranks in sorted({r["ranks"] for r in dim_rows}):
                 sel = sorted((r for r in dim_rows if r["kt_over_kn"] == kt and
@@ -543,51 +545,52 @@ def crossover_tables(rows, clock: str = "cpu_s", fit_from: int = FIT_FROM) -> li
     largest stress-based error over the sizes where the exact value was known; times from
     the fits, extrapolated beyond the sizes measured)."""
     out = []
-    for kt in sorted({r["kt_over_kn"] for r in rows}):
-        for ranks in sorted({r["ranks"] for r in rows}):
-            sel = [r for r in rows if r["kt_over_kn"] == kt and r["ranks"] == ranks]
-            points = {}
-            for r in sel:
-                if r.get(clock):
-                    points.setdefault(r["method"], {})[r["particles"]] = r[clock]
-            fits = {m: f for m, pts in points.items() if (f := fit(pts.items(), fit_from))}
-            if "global" not in fits:
-                continue
-            out += [f"\n**kt/kn = {kt:g}, {ranks} rank(s): whole-process {clock} ~ a N^b "
-                    f"(fitted from N = {fit_from:,}), crossover with the global solve**\n",
-                    "| method | b | N measured | cheaper than the global solve from N |",
-                    "|---|---|---|---|"]
-            for method in sorted(fits, key=lambda m: (m != "global", m)):
-                cross = "" if method == "global" else crossover(
-                    points[method], points["global"], fits, method)
-                sizes = sorted(points[method])
-                out.append(f"| {method} | {fits[method][0]:.2f} | {sizes[0]:,}-{sizes[-1]:,} "
-                           f"| {cross} |")
-            errors = {}
-            for r in sel:
-                if r.get("err_G_stress") is not None:
-                    errors.setdefault(r["method"], []).append(
-                        (abs(r["err_K_stress"]), abs(r["err_G_stress"])))
-            if not errors:
-                continue
-            worst = {m: tuple(max(e[k] for e in v) for k in (0, 1)) for m, v in errors.items()}
-            worst["global"] = (0.0, 0.0)
-            out += [f"\n**kt/kn = {kt:g}, {ranks} rank(s): cheapest method within a target "
-                    f"error ({clock} from the fits; * beyond the sizes measured)**\n",
-                    "| N | target | K | G |", "|---|---|---|---|"]
-            for n in (1e4, 1e5, 1e6):
-                for target in TARGETS:
-                    cells = []
-                    for q in (0, 1):
-                        ok = [(float(np.exp(fits[m][1]) * n ** fits[m][0]), m)
-                              for m in fits if m in worst and worst[m][q] <= target]
-                        best = min(ok) if ok else None
-                        if best is None:
-                            cells.append("")
-                            continue
-                        beyond = "*" if n > max(points[best[1]]) else ""
-                        cells.append(f"{best[1]} ({best[0]:.3g} s{beyond})")
-                    out.append(f"| {n:,.0f} | {100 * target:.0f} % | {cells[0]} | {cells[1]} |")
+    for source, kt, ranks in sorted({(r["source"], r["kt_over_kn"], r["ranks"])
+                                     for r in rows}):
+        sel = [r for r in rows if (r["source"], r["kt_over_kn"], r["ranks"]) ==
+               (source, kt, ranks)]
+        points = {}
+        for r in sel:
+            if r.get(clock):
+                points.setdefault(r["method"], {})[r["particles"]] = r[clock]
+        fits = {m: f for m, pts in points.items() if (f := fit(pts.items(), fit_from))}
+        if "global" not in fits:
+            continue
+        out += [f"\n**{source}, kt/kn = {kt:g}, {ranks} rank(s): whole-process {clock} ~ "
+                f"a N^b (fitted from N = {fit_from:,}), crossover with the global solve**\n",
+                "| method | b | N measured | cheaper than the global solve from N |",
+                "|---|---|---|---|"]
+        for method in sorted(fits, key=lambda m: (m != "global", m)):
+            cross = "" if method == "global" else crossover(
+                points[method], points["global"], fits, method)
+            sizes = sorted(points[method])
+            out.append(f"| {method} | {fits[method][0]:.2f} | {sizes[0]:,}-{sizes[-1]:,} "
+                       f"| {cross} |")
+        errors = {}
+        for r in sel:
+            if r.get("err_G_stress") is not None:
+                errors.setdefault(r["method"], []).append(
+                    (abs(r["err_K_stress"]), abs(r["err_G_stress"])))
+        if not errors:
+            continue
+        worst = {m: tuple(max(e[k] for e in v) for k in (0, 1)) for m, v in errors.items()}
+        worst["global"] = (0.0, 0.0)
+        out += [f"\n**{source}, kt/kn = {kt:g}, {ranks} rank(s): cheapest method within a "
+                f"target error ({clock} from the fits; * beyond the sizes measured)**\n",
+                "| N | target | K | G |", "|---|---|---|---|"]
+        for n in (1e4, 1e5, 1e6):
+            for target in TARGETS:
+                cells = []
+                for q in (0, 1):
+                    ok = [(float(np.exp(fits[m][1]) * n ** fits[m][0]), m)
+                          for m in fits if m in worst and worst[m][q] <= target]
+                    best = min(ok) if ok else None
+                    if best is None:
+                        cells.append("")
+                        continue
+                    beyond = "*" if n > max(points[best[1]]) else ""
+                    cells.append(f"{best[1]} ({best[0]:.3g} s{beyond})")
+                out.append(f"| {n:,.0f} | {100 * target:.0f} % | {cells[0]} | {cells[1]} |")
     return out
 
 
