@@ -122,7 +122,7 @@ def estimate(n: int, m: int, methods, orders=(), exact: bool = False, ranks: int
              global_dofs_per_node: int | None = None) -> Estimate:
     """Bytes per rank of a run on ``n`` particles and ``m`` contacts (after tiling) in
     dimension ``dim``, whose nodes have ``dofs_per_node`` DOFs with rotations and
-    ``global_dofs_per_node`` in the global system (granfem.model.dimension)."""
+    ``global_dofs_per_node`` in the global system (granfem.dimension)."""
     rows = float(n) + float(m)
     parts = {"start-up": BASE_BYTES,
              "packing and network": READ_BYTES_PER_ROW * rows if read_bytes is None

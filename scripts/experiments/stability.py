@@ -2,10 +2,10 @@
 isostatic networks cut from the shipped packings with the exact rigidity count, and disks of
 radius ratio up to 100 sitting in the cusps of a lattice (near-singular patches).
 
-``python scripts/experiments/stability.py --out DIR`` runs the extremes study (kt/kn from 0 to 1e4
-on every network, global, mean field and sub-assemblies m = 1, 2 with both predictors; the
-cusp networks also filtered against pseudo-inverse with the patch condition numbers) and
-writes ``stability.json`` and ``stability.md`` under DIR.
+``python scripts/experiments/stability.py --out DIR [--dim 3]`` runs the extremes study
+(kt/kn from 0 to 1e4 on every network, global, mean field and sub-assemblies m = 1, 2 with
+both predictors; the cusp networks, pockets in 3D, also filtered against pseudo-inverse with
+the patch condition numbers) and writes ``stability.json`` and ``stability.md`` under DIR.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def near_isostatic(packing: Packing, rotations: bool, excess: float, seed: int =
 
 def independent_contacts_by_rank(network, order, rotations: bool, block: int = 64,
                                  rtol: float = 1e-9) -> np.ndarray:
-    """Contacts (in ``order``) whose kinematic rows (granfem.model.dimension) add to the rank
+    """Contacts (in ``order``) whose kinematic rows (granfem.dimension) add to the rank
     of those taken before: first those all of whose rows are independent, then those that
     still add one. Each contact's rows are orthogonalised (twice, for stability) against an
     orthonormal basis of the rows taken so far, by blocks of ``block`` contacts against the
@@ -164,6 +164,64 @@ def cusp_packing(nx: int = 16, ny: int = 16, ratio: float = 100.0, fraction: flo
                           "fraction": fraction, "seed": seed}).validate()
 
 
+def pocket_packing(ratio: float = 100.0, cells: int = 3, overlap: float = 0.15,
+                   fraction: float = 0.2, seed: int = 0) -> Packing:
+    """The 3D counterpart of :func:`cusp_packing`: an FCC lattice of spheres (R = 0.5)
+    pressed together until neighbours overlap by ``overlap`` of a diameter, so that every
+    triangle of mutual neighbours bounds a pocket, and small spheres of radius R/``ratio``
+    in a random ``fraction`` of the pockets, each touching the three spheres of its
+    triangle (a two-contact sphere would turn about the line through its contacts, so three
+    is the fewest that hold one with kt > 0). Its contact normals are nearly coplanar (the
+    pocket is shallow: h = sqrt((R + r)^2 - s^2/3) above the triangle, s the spacing), a
+    near-singular patch, and its rotation has the lever arm R/ratio. Contacts are the
+    overlapping pairs (granfem.packing.readers.detect_contacts)."""
+    from granfem.packing.lattice import fcc_lattice
+    from granfem.packing.readers import detect_contacts
+
+    big_r, small_r = 0.5, 0.5 / ratio
+    base = fcc_lattice(cells, cells, cells, big_r)
+    scale = 1.0 - overlap
+    box, x = base.box * scale, base.x * scale
+    spacing = 2.0 * big_r * scale
+    height = np.sqrt((big_r + small_r) ** 2 - spacing**2 / 3.0)
+    offsets = [[] for _ in range(base.n_particles)]  # each sphere's neighbour branches
+    branch = (base.branch() * scale)
+    for (p, q), l in zip(base.contacts, branch):
+        offsets[p].append(l)
+        offsets[q].append(-l)
+    rng = np.random.default_rng(seed)
+    seen, small = set(), []
+    for i, near in enumerate(offsets):
+        near = np.array(near)
+        for a in range(len(near)):
+            for b in range(a + 1, len(near)):
+                if abs(np.linalg.norm(near[a] - near[b]) - spacing) > 1e-9 * spacing:
+                    continue  # not a triangle of mutual neighbours
+                normal = np.cross(near[a], near[b])
+                normal /= np.linalg.norm(normal)
+                for side in (1.0, -1.0):
+                    spot = np.mod(x[i] + (near[a] + near[b]) / 3.0 + side * height * normal,
+                                  box)
+                    key = tuple(np.round(spot / spacing, 6) % np.round(box / spacing, 6))
+                    if key not in seen:
+                        seen.add(key)
+                        small.append(spot)
+    small = np.array(small)[rng.random(len(small)) < fraction]
+    # keep small spheres apart from one another (two in facing pockets would touch)
+    kept = []
+    for spot in small:
+        gaps = [np.linalg.norm((spot - o) - box * np.rint((spot - o) / box)) for o in kept]
+        if all(g > 4 * small_r for g in gaps):
+            kept.append(spot)
+    x = np.vstack([x, np.array(kept).reshape(-1, 3)])
+    r = np.concatenate([base.r, np.full(len(kept), small_r)])
+    contacts, shift, _ = detect_contacts(x, r, box, tol=1e-9)
+    return Packing(box=box, x=x, r=r, contacts=contacts, shift=shift,
+                   attrs={"kind": "FCC lattice with spheres in its pockets",
+                          "radius_ratio": ratio, "overlap": overlap, "fraction": fraction,
+                          "seed": seed}).validate()
+
+
 def run_study(folder: Path, packing, ratios, filtering=True, singular="filter",
               orders=(1, 2), diagnostics=True) -> tuple[list[dict], dict]:
     """granfem.study.run on one network (one process); returns (records, metadata)."""
@@ -217,6 +275,23 @@ def rows(label: str, records, meta) -> list[dict]:
     return out
 
 
+def networks_3d() -> list[tuple[str, object, bool]]:
+    """(label, packing or file, filtering) of the extremes study in 3D (tests/data: jammed
+    frictionless spheres made by granfem.generator.minimise)."""
+    from granfem.packing.io import read_packing
+
+    data = ROOT / "tests" / "data"
+    small = read_packing(data / "spheres_N120.h5")
+    return [("spheres N = 300 (z 6.09)", data / "spheres_N300.h5", True),
+            ("spheres N = 2,000 (z 6.11)", ROOT / "inputs" / "packing_spheres_N2000.h5", True),
+            ("N = 120 cut to 6 - 6/N + (kt = 0 rigid)",
+             near_isostatic(small, rotations=False, excess=0.02), False),
+            ("N = 120 cut to 4 - 2/N + (rigid with rotations)",
+             near_isostatic(small, rotations=True, excess=0.05), False)] + [
+            (f"FCC pockets, radius ratio {ratio:g}", pocket_packing(ratio=ratio), True)
+            for ratio in (10.0, 100.0)]
+
+
 def networks() -> list[tuple[str, object, bool]]:
     """(label, packing or file, filtering) of the extremes study."""
     from granfem.packing.io import read_packing
@@ -236,10 +311,12 @@ def networks() -> list[tuple[str, object, bool]]:
     return out
 
 
-def cusp_comparison(folder: Path, ratio: float, ratios=(1e-4, 0.5, 1e4)) -> list[dict]:
-    """Plain patch solves against the pseudo-inverse on the cusp network: per kt/kn and m,
-    the relative difference of the moduli and the patches' condition numbers."""
-    packing = cusp_packing(ratio=ratio)
+def cusp_comparison(folder: Path, ratio: float, ratios=(1e-4, 0.5, 1e4),
+                    dim: int = 2) -> list[dict]:
+    """Plain patch solves against the pseudo-inverse on the cusp network (the pocket network
+    in 3D): per kt/kn and m, the relative difference of the moduli and the patches'
+    condition numbers."""
+    packing = cusp_packing(ratio=ratio) if dim == 2 else pocket_packing(ratio=ratio)
     plain, _ = run_study(folder / "plain", packing, ratios)
     pinv, _ = run_study(folder / "pinv", packing, ratios, filtering=False, singular="pinv")
     other = {(r["kt_over_kn"], r["order"], r["predictor"]): r for r in pinv
@@ -288,16 +365,19 @@ def markdown(table: list[dict], cusps: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python scripts/experiments/stability.py")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--dim", type=int, choices=(2, 3), default=2,
+                    help="the disks' study (2, default) or the spheres' (3)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     table = []
-    for i, (label, packing, filtering) in enumerate(networks()):
+    for i, (label, packing, filtering) in enumerate(networks() if a.dim == 2 else
+                                                     networks_3d()):
         records, meta = run_study(out / f"net{i:02d}", packing, RATIOS, filtering=filtering)
         table += rows(label, records, meta)
     cusps = []
     for ratio in (10.0, 100.0):
-        cusps += cusp_comparison(out / f"cusp{ratio:g}", ratio)
+        cusps += cusp_comparison(out / f"cusp{ratio:g}", ratio, dim=a.dim)
     (out / "stability.json").write_text(json.dumps({"extremes": table, "cusps": cusps},
                                                    indent=1))
     (out / "stability.md").write_text(markdown(table, cusps))
