@@ -265,7 +265,7 @@ def stress_moduli(result) -> tuple[float | None, float | None]:
 
 
 def dofs(particles: int, kt: float, d: int) -> int:
-    from granfem.model.dimension import dimension
+    from granfem.dimension import dimension
 
     return particles * dimension(d).dofs_per_node(rotations=kt > 0)
 
