@@ -50,6 +50,7 @@ import json
 import os
 import re
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
@@ -231,11 +232,17 @@ def run_scene(text: str, ranks: int, timeout: float) -> dict:
         scene.write_text(text)
         before = load()
         t0 = time.perf_counter()
-        try:
-            out = subprocess.run(command(scene, ranks, tmp / "time"), cwd=tmp, env=ENV,
-                                 capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return {"wall_s": timeout, "status": "timeout", "load_before": before}
+        # its own session, so that a timeout ends the whole job (time's child, mpiexec's)
+        with subprocess.Popen(command(scene, ranks, tmp / "time"), cwd=tmp, env=ENV,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              start_new_session=True) as job:
+            try:
+                stdout, stderr = job.communicate(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(job.pid, signal.SIGKILL)
+                job.communicate()
+                return {"wall_s": timeout, "status": "timeout", "load_before": before}
+        out = subprocess.CompletedProcess(job.args, job.returncode, stdout, stderr)
         wall = time.perf_counter() - t0
         per_rank = [time_v(p) for p in sorted(tmp.glob("time.*"))]
         ranks_rss = [r["peak_rss_mb"] for r in per_rank]
