@@ -48,10 +48,14 @@ SUBASSEMBLY_BYTES_PER_ROW = 700.0  # the system's rows, the union CSR, the loads
 # their contacts, z = 8.4): max RSS minus start-up and the network's rows, against the DOFs D
 # of the global system, c D^b, fitted per DOFs per node (6 with rotations fill more than 3
 # at equal D: fewer, denser nodes). Measured at kt = 0 (3 DOFs): 4,000 / 10,976 / 23,328
-# spheres: 269 / 859 / 2,096 MB; kt/kn = 0.5 (6 DOFs): 2,048 / 4,000 / 6,912 spheres:
-# 340 / 713 / 1,372 MB (2D's 1,900 B per row would say 105-165 MB above start-up).
+# spheres: 269 / 859 / 2,096 MB (fit within 5 %); kt/kn = 0.5 (6 DOFs): 2,048 / 4,000 /
+# 6,912 / 10,976 spheres: 340 / 713 / 1,372 / 2,877 MB (within 6 %); 2D's 1,900 B per row
+# would say 110-240 MB above start-up. The factor's entries grow as D^1.58 (AMD), so the
+# law is a floor beyond the sizes fitted: 42,592 spheres at kt = 0 held 6.1 GB after 27 min,
+# still factorising (the law: 5.1 GB). Jammed frictionless spheres (z = 6.1, the shipped
+# packing tiled 1 and 2^3) fill less: 0.66-0.78 of the law.
 GLOBAL_FILL = {(3, 3): (314.0, 1.41),  # (d, DOFs per node) -> (c bytes, b) of c D^b
-               (3, 6): (605.0, 1.37)}
+               (3, 6): (304.0, 1.44)}
 PATCH_NODE_BYTES = 16.0           # each inner node of each owned patch's hop set (2 int64)
 PATCH_NODES_PER_ORDER2 = 3.2      # max N(p; m) over a packing <= 1 + 3.2 m^2 (measured on the
                                   # 2,000-disk G353, G408, G429 at m = 2-12: up to 3.08 m^2)

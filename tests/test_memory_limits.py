@@ -245,7 +245,7 @@ def measured_3d_global():
 
 def test_the_3d_estimate_matches_the_3d_global_runs():
     """GLOBAL_FILL reproduces the peak memory of the measured 3D global solves (kt = 0 and
-    kt/kn = 0.5, 2,000-43,000 spheres) to 20 %: the 2D per-row cost is 4-9x low there."""
+    kt/kn = 0.5, 2,000-23,000 spheres) to 20 %: the 2D per-row cost is 2-8x low there."""
     rows = measured_3d_global()
     assert len(rows) >= 6 and {r["kt_over_kn"] for r in rows} == {0.0, 0.5}
     for row in rows:
