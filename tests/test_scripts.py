@@ -47,6 +47,7 @@ RUNS: dict[str, list[str]] = {
     "bench_generate.py": HELP,
     "bench_global.py": HELP,
     "bench_lammps.py": HELP,
+    "bench_refined.py": HELP,
     "bench_relaxation.py": HELP,
     "bench_subassembly.py": HELP,
     "bench_threading_layers.sh": ["bash", "-n"],
@@ -58,6 +59,7 @@ RUNS: dict[str, list[str]] = {
     "run.sh": ["bash", "{script}", "--help"],
     "test.sh": ["bash", "-n"],
     "update_references.py": HELP,
+    "experiments/filtering_3d.py": HELP,
     "experiments/frictionless_relaxation_experiments.py": HELP,
     "experiments/history_curves.py": HELP,
     "experiments/isostatic.py": HELP,
@@ -74,7 +76,12 @@ RUNS: dict[str, list[str]] = {
 OUTPUT = {"measure_memory.py": '"status": 0,'}
 # runs at a tiny size as well as --help: (name, arguments, text the output must hold)
 TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135"),
-        ("bench_3d.py", ["tiny"], "global K, G = 0.939669, 0.989322; m = 1 K, G = 0.940174")]
+        ("bench_3d.py", ["tiny"], "global K, G = 0.939669, 0.989322; m = 1 K, G = 0.940174"),
+        ("bench_refined.py", ["--packing", "inputs/packing_G408_N2000.h5", "--ranks", "1",
+                              "--orders", "2", "--skip-timing", "--work",
+                              str(Path(os.environ.get("TMPDIR", "/tmp")) /
+                                  f"granfem-bench-refined-{os.getpid()}")],
+         "m = 2: iterate 0 (the prediction) energy-based G error 0.1")]
 
 pytestmark = pytest.mark.serial  # the scripts start their own processes: one rank
 
