@@ -42,6 +42,7 @@ HELP = ["--help"]
 
 # how each file under scripts/ is run: arguments of a Python script, or a shell command
 RUNS: dict[str, list[str]] = {
+    "bench_3d.py": HELP,
     "bench_dem_step.py": HELP,
     "bench_generate.py": HELP,
     "bench_global.py": HELP,
@@ -75,6 +76,7 @@ RUNS: dict[str, list[str]] = {
 OUTPUT = {"measure_memory.py": '"status": 0,'}
 # runs at a tiny size as well as --help: (name, arguments, text the output must hold)
 TINY = [("bench_global.py", ["--sizes", "2000", "--repeat", "1"], "0.475103, 0.302135"),
+        ("bench_3d.py", ["tiny"], "global K, G = 0.939669, 0.989322; m = 1 K, G = 0.940174"),
         ("bench_refined.py", ["--packing", "inputs/packing_G408_N2000.h5", "--ranks", "1",
                               "--orders", "2", "--skip-timing", "--work",
                               str(Path(os.environ.get("TMPDIR", "/tmp")) /
