@@ -11,14 +11,29 @@ A test marked ``two_rank_pass`` (the paper ``--quick`` check) is deselected by t
 pass of scripts/test.sh, which checks it on two ranks only; plain ``pytest`` runs it.
 
 Under pytest-xdist's ``--dist loadfile`` the files are handed out in collection order: the
-longest (:data:`LONGEST_FIRST`) go first, so that none of them is the pass's tail."""
+longest (:data:`LONGEST_FIRST`) go first, so that none of them is the pass's tail.
+
+Each test process (an xdist worker, an MPI rank) keeps numba's cache in a folder of its own
+inside granfem's (granfem/__init__.py): numba names a function's cached overloads by their
+order in an index that two processes compiling different signatures at once can both
+rewrite, and a kernel then loaded another signature's code and crashed (seen: the DEM's
+_run, on a fresh clone, with four workers)."""
 
 import ast
 import gc
+import os
 from pathlib import Path
 
 import pytest
 from mpi4py import MPI
+
+import granfem  # noqa: E402 - sets numba's cache folder for this version of the sources
+
+_package = Path(granfem.__file__).resolve().parent
+_process = os.environ.get("PYTEST_XDIST_WORKER") or \
+    f"rank{os.environ.get('OMPI_COMM_WORLD_RANK', '0')}"
+os.environ["NUMBA_CACHE_DIR"] = str(_package / "__pycache__" /
+                                    f"numba-{granfem.source_digest(_package)}" / _process)
 
 # The files of the one-rank pass that take longest, longest first (whole files, from
 # --durations of the one-rank pass, 2026-12-18); the others follow in name order.
