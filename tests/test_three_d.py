@@ -335,14 +335,3 @@ def test_patch_solves_equal_a_dense_reference():
                     u[width * where:width * where + width], rtol=0,
                     atol=1e-10 * np.abs(u).max())
 
-
-def test_spheres_are_ordered_by_pord():
-    """The 3D default ordering of the global factorisation is PORD (ICNTL(7) = 4: measured
-    1.6-2.3x faster than AMD on spheres, docs/benchmarks.md); disks keep theirs."""
-    from granfem.dimension import dimension
-    from granfem.solvers.global_solve import mumps_ordering
-
-    network = build_network(fcc_lattice(2, 2, 2), filtering=False)
-    _, _, solution = exact_response(network, 0.5)
-    assert solution.options["mat_mumps_icntl_7"] == "4"
-    assert mumps_ordering(1, dimension(2)) == 0 and mumps_ordering(2, dimension(2)) == 2

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from mpi4py import MPI
 
-from granfem.dimension import SPACE
 from granfem.errors import SolverError, agreed_or_abort, collective
 from granfem.model.element import contact_forces
 from granfem.model.equilibrium import residual_parts, section4_residual
@@ -39,15 +38,13 @@ from granfem.solvers.threads import blas_threads, threads_per_rank
 
 PREFIX = "granfem_global_"
 DEFAULTS = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
-# ICNTL(7), measured fastest (this MUMPS has no METIS or SCOTCH). Disks (scripts/bench_trade.py
-# solvers): AMD on one rank, AMF on more, each 10-18 % ahead of the other there. Spheres
-# (scripts/bench_3d.py solvers, docs/benchmarks.md): PORD, MUMPS's nested dissection, 1.6x
-# ahead of AMD and 1.3x of AMF in CPU time on one rank at 4,000 spheres with rotations and
-# 2.3x ahead of AMD at kt = 0 (it is also what MUMPS's automatic choice takes); on more
-# ranks not measured, PORD kept
+# ICNTL(7), measured fastest (scripts/bench_trade.py solvers; this MUMPS has no METIS or
+# SCOTCH): AMD on one rank, AMF on more, each 10-18 % ahead of the other there. For spheres
+# PORD measured 1.6-2.3x faster than AMD on one rank (scripts/bench_3d.py, docs/benchmarks.md)
+# but is not the default: granfem/memory.py's 3D law is calibrated on AMD's fill, and PORD's
+# growth with N was not measured (a user asks for it with mat_mumps_icntl_7 = 4)
 MUMPS_ORDERING_ONE_RANK = 0  # AMD
 MUMPS_ORDERING_RANKS = 2     # AMF
-MUMPS_ORDERING_SPACE = 4     # PORD, for every rank count
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14): workspace over the analysis estimate, in %
 MUMPS_WORKSPACE_RETRIES = 3     # x4 (at least 20 %) each time a factorisation runs out
 EPS = np.finfo(float).eps
@@ -55,11 +52,8 @@ DEFAULT_RESIDUAL_TOL = 1e-8  # the scene's analysis.residual_tol default
 ROUND_OFF_MARGIN = 10.0  # a residual within this factor of its round-off floor is accepted
 
 
-def mumps_ordering(ranks: int, dim=None) -> int:
-    """The default ICNTL(7) of a factorisation over ``ranks`` ranks of a network of the
-    dimension ``dim`` (granfem.dimension; None: the plane's)."""
-    if dim is not None and dim.d == SPACE:
-        return MUMPS_ORDERING_SPACE
+def mumps_ordering(ranks: int) -> int:
+    """The default ICNTL(7) of a factorisation over ``ranks`` ranks."""
     return MUMPS_ORDERING_ONE_RANK if ranks == 1 else MUMPS_ORDERING_RANKS
 
 
@@ -184,7 +178,7 @@ class GlobalSolver:
         self.blas_threads = threads_per_rank(system.comm)
         # the default ordering goes in through the database, as a scene's would: MUMPS
         # resets ICNTL(7) from its options at set-up, so MatMumpsSetIcntl cannot set it
-        ordering = {"mat_mumps_icntl_7": mumps_ordering(system.comm.Get_size(), system.dim)}
+        ordering = {"mat_mumps_icntl_7": mumps_ordering(system.comm.Get_size())}
         self._scope = InsertedOptions(PREFIX, {**ordering, **options})
         self._scope.insert()
         self.scene_options = list(options)
