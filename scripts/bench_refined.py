@@ -154,10 +154,8 @@ def estimate_reliability(packings, kts, order: int, delay: int = 10) -> list[dic
             out = {"kind": "estimate", "packing": Path(path).name, "kt": kt, "order": order,
                    "delay": delay}
             for name in ("K", "G"):
-                load = system.affine_load(network.dim.loadings[name])
-                x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
-                load.setValues(pinned, np.zeros(len(pinned)))
-                load.assemble()
+                load, x0 = schwarz.pinned_start(system, operator, pinned,
+                                                network.dim.loadings[name])
                 mean_field = 2 * network.area * evaluate(system, {name: None}).energy[name]
                 result = schwarz.conjugate_gradients(matrix, operator, load, x0, mean_field,
                                                      rtol=1e-12, target=0.0,

@@ -151,10 +151,7 @@ def test_error_estimate_against_the_true_energy_error(network, kt):
         matrix, pinned = system.pinned_matrix(0)
         operator = schwarz.SchwarzOperator(system, 2, "symmetric", matrix, pinned)
         for name in ("K", "G"):
-            load = system.affine_load(network.dim.loadings[name])
-            x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
-            load.setValues(pinned, np.zeros(len(pinned)))
-            load.assemble()
+            load, x0 = schwarz.pinned_start(system, operator, pinned, network.dim.loadings[name])
             mean_field = 2 * network.area * evaluate(system, {name: None}).energy[name]
             result = schwarz.conjugate_gradients(matrix, operator, load, x0, mean_field,
                                                  rtol=1e-12, target=0.0, max_iterations=3000,
@@ -185,10 +182,7 @@ def test_one_rank_equals_all_ranks(network):
         try:
             matrix, pinned = system.pinned_matrix(0)
             operator = schwarz.SchwarzOperator(system, 2, "symmetric", matrix, pinned)
-            load = system.affine_load(network.dim.loadings["G"])
-            x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
-            load.setValues(pinned, np.zeros(len(pinned)))
-            load.assemble()
+            load, x0 = schwarz.pinned_start(system, operator, pinned, network.dim.loadings["G"])
             mean_field = 2 * network.area * evaluate(system, {"G": None}).energy["G"]
             result = schwarz.conjugate_gradients(matrix, operator, load, x0, mean_field,
                                                  rtol=1e-12, target=0.0, max_iterations=2000)
@@ -272,10 +266,7 @@ def test_hand_written_cg_is_petsc_cg(network):
     try:
         matrix, pinned = system.pinned_matrix(0)
         operator = schwarz.SchwarzOperator(system, 2, "symmetric", matrix, pinned)
-        load = system.affine_load(network.dim.loadings["G"])
-        x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
-        load.setValues(pinned, np.zeros(len(pinned)))
-        load.assemble()
+        load, x0 = schwarz.pinned_start(system, operator, pinned, network.dim.loadings["G"])
         mean_field = 2 * network.area * evaluate(system, {"G": None}).energy["G"]
         mine = schwarz.conjugate_gradients(matrix, operator, load, x0, mean_field,
                                            rtol=1e-30, target=0.0, max_iterations=40)

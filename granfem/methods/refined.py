@@ -141,10 +141,7 @@ def compute(study, rows):
                     return {"stress_based": loading_modulus(dim, name, sigma=sigma)}
 
                 t1 = time.perf_counter()
-                load = system.affine_load(alpha)
-                x0 = schwarz.shift_to_pin(operator.prediction(load), system, pinned)
-                load.setValues(pinned, np.zeros(len(pinned)))
-                load.assemble()
+                load, x0 = schwarz.pinned_start(system, operator, pinned, alpha)
                 keywords = dict(rtol=an["refined_rtol"],
                                 max_iterations=an["refined_max_iterations"],
                                 monitor=monitor if an["refined_history"] else None,

@@ -214,6 +214,18 @@ def shift_to_pin(field: np.ndarray, system, pinned_mine) -> np.ndarray:
     return local.ravel()
 
 
+def pinned_start(system, operator: SchwarzOperator, pinned_mine, alpha):
+    """(b, x0) for the loading ``alpha``: the right-hand side of the pinned system (the
+    affine load of Eqs. 16-17, zero on the pinned rows; the caller destroys it) and the
+    starting iterate, the operator's order-m prediction shifted so that the pinned particle
+    does not move (:func:`shift_to_pin`). Collective."""
+    load = system.affine_load(alpha)
+    x0 = shift_to_pin(operator.prediction(load), system, pinned_mine)
+    load.setValues(pinned_mine, np.zeros(len(pinned_mine)))
+    load.assemble()
+    return load, x0
+
+
 def fused_dots(comm, *pairs) -> list[float]:
     """The dot products of the Vec ``pairs`` in one reduction over ``comm`` (one
     synchronisation per CG step for the step's coefficient, residual and energy)."""
