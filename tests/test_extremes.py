@@ -169,11 +169,18 @@ def test_cusp_disks_radius_ratio(shared_tmp, ratio):
     """Small disks (radius R/ratio) in the cusps of a lattice: the condition numbers of the
     patches are reported and grow with the ratio, the results stay finite and bounded, and
     the pseudo-inverse gives the plain solve's moduli (no patch is singular)."""
-    packing = stability.cusp_packing(ratio=ratio)
+    check_small_particles(shared_tmp, stability.cusp_packing(ratio=ratio))
+
+
+def check_small_particles(directory: Path, packing) -> list[float]:
+    """The rules of check_extremes on a network of small particles held in the cusps (2D) or
+    pockets (3D) of a lattice, at kt/kn 1e-4, 0.5, 1e4; the patches' largest condition
+    numbers are finite and above 1, and the pseudo-inverse gives the plain solve's moduli
+    (1e-6: no patch is singular). Returns those condition numbers."""
     ratios = [1e-4, 0.5, 1e4]
-    plain, meta = study(shared_tmp, packing, ratios, diagnostics=True)
+    plain, meta = study(directory, packing, ratios, diagnostics=True)
     check_extremes(plain, meta)
-    pinv, _ = study(shared_tmp, packing, ratios, filtering=False, singular="pinv")
+    pinv, _ = study(directory, packing, ratios, filtering=False, singular="pinv")
     conditions = [r["diagnostics"]["condition"]["quantiles"]["max"] for r in plain
                   if r["method"] == "subassembly"]
     assert all(np.isfinite(c) and c > 1 for c in conditions)
@@ -184,6 +191,7 @@ def test_cusp_disks_radius_ratio(shared_tmp, ratio):
             other = pairs[(rec["kt_over_kn"], rec["order"], rec["predictor"])]
             np.testing.assert_allclose([other["K"], other["G"]], [rec["K"], rec["G"]],
                                        rtol=1e-6)
+    return conditions
 
 
 def test_sub_isostatic_central_forces_is_a_mechanism(shared_tmp):

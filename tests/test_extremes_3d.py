@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_extremes import RATIOS, check_extremes, slope, stability, study
+from test_extremes import RATIOS, check_extremes, check_small_particles, slope, stability, study
 
 from granfem.packing.io import read_packing
 
@@ -68,19 +68,6 @@ def test_radius_ratio_up_to_100(shared_tmp, ratio):
     nearly coplanar contacts, stability.pocket_packing): every rule holds, the patches'
     condition numbers are reported and grow with the ratio, and the pseudo-inverse gives the
     plain solve's moduli (no patch is singular)."""
-    packing = stability.pocket_packing(ratio=ratio, cells=2)
-    ratios = [1e-4, 0.5, 1e4]
-    plain, meta = study(shared_tmp, packing, ratios, diagnostics=True)
-    check_extremes(plain, meta)
-    pinv, _ = study(shared_tmp, packing, ratios, filtering=False, singular="pinv")
-    conditions = [r["diagnostics"]["condition"]["quantiles"]["max"] for r in plain
-                  if r["method"] == "subassembly"]
-    assert all(np.isfinite(c) and c > 1 for c in conditions)
+    conditions = check_small_particles(shared_tmp, stability.pocket_packing(ratio=ratio,
+                                                                         cells=2))
     assert max(conditions) > 1e3 * ratio**2  # measured 2.7e7 (ratio 10) and 4.5e9 (100)
-    pairs = {(r["kt_over_kn"], r["order"], r["predictor"]): r for r in pinv
-             if r["method"] == "subassembly"}
-    for rec in plain:
-        if rec["method"] == "subassembly":
-            other = pairs[(rec["kt_over_kn"], rec["order"], rec["predictor"])]
-            np.testing.assert_allclose([other["K"], other["G"]], [rec["K"], rec["G"]],
-                                       rtol=1e-6)
