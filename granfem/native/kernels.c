@@ -236,6 +236,15 @@ static int ring_solve(double *a, double *b, int64_t n, int64_t nl, const int64_t
     return 0;
 }
 
+/* The inner nodes of the largest patch (ptr: CSR pointers of the patches' node sets). */
+static int64_t largest_patch(int64_t n_patches, const int64_t *ptr)
+{
+    int64_t kmax = 0;
+    for (int64_t i = 0; i < n_patches; i++)
+        if (ptr[i + 1] - ptr[i] > kmax) kmax = ptr[i + 1] - ptr[i];
+    return kmax;
+}
+
 /* ---------------------------------------------------------------------------------------
  * Every patch as `mode` says (MODE_*); status gets each patch's ST_*. out (n_patches, nl, d)
  * gets the centres' fluctuations; discarded, lam_max, lam_min the pseudo-inverse's (or the
@@ -248,9 +257,7 @@ void solve_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes,
                    int64_t *status, int64_t *discarded, double *lam_max, double *lam_min,
                    int64_t ring_min)
 {
-    int64_t n_rhs = n_union * d, kmax = 0;
-    for (int64_t i = 0; i < n_patches; i++)
-        if (ptr[i + 1] - ptr[i] > kmax) kmax = ptr[i + 1] - ptr[i];
+    int64_t n_rhs = n_union * d, kmax = largest_patch(n_patches, ptr);
     int64_t nmax = kmax * d;
     int64_t *where = malloc((n_union + 1) * sizeof(int64_t));
     for (int64_t v = 0; v <= n_union; v++) where[v] = -1;
@@ -396,9 +403,7 @@ void factor_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes,
                     double rcond, const int64_t *offsets, double *store, int64_t *status,
                     int64_t *discarded)
 {
-    int64_t kmax = 0;
-    for (int64_t i = 0; i < n_patches; i++)
-        if (ptr[i + 1] - ptr[i] > kmax) kmax = ptr[i + 1] - ptr[i];
+    int64_t kmax = largest_patch(n_patches, ptr);
     int64_t nmax = kmax * d;
     int64_t *where = malloc((n_union + 1) * sizeof(int64_t));
     for (int64_t v = 0; v <= n_union; v++) where[v] = -1;
@@ -459,9 +464,7 @@ void apply_patches(int64_t n_patches, const int64_t *ptr, const int64_t *nodes, 
                    const double *store, const int64_t *status, const double *r, double *z,
                    double *out)
 {
-    int64_t kmax = 0;
-    for (int64_t i = 0; i < n_patches; i++)
-        if (ptr[i + 1] - ptr[i] > kmax) kmax = ptr[i + 1] - ptr[i];
+    int64_t kmax = largest_patch(n_patches, ptr);
     double *y = malloc((kmax * d + 1) * sizeof(double));
     double *x = malloc((kmax * d + 1) * sizeof(double));
     for (int64_t i = 0; i < n_patches; i++) {
