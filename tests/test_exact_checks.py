@@ -108,3 +108,31 @@ def test_scaled_packings_within_the_range_give_the_same_moduli(shared_tmp, facto
     for rec in (r for r in records if r["method"] == "global"):
         assert rec["K"] == pytest.approx(EXACT["K"], rel=1e-12)
         assert rec["G"] == pytest.approx(EXACT["G"], rel=1e-12)
+
+
+def test_an_interrupted_solve_reports_the_interrupt_not_the_clean_up(monkeypatch):
+    """Ctrl-C inside the solve (granfem.cli turns KeyboardInterrupt into 'interrupted'):
+    when the solver's collective clean-up then fails, as MUMPS's MatDestroy did with
+    INFOG(1) = -3 where the other rank had left, the interrupt is what propagates."""
+    from granfem.model.network import build_network
+    from granfem.packing.lattice import perturbed_lattice
+    from granfem.solvers import global_solve
+    from granfem.solvers.assembly import ContactLaw
+    from granfem.solvers.petsc import GlobalSystem, PETSc
+
+    clean_up = global_solve.GlobalSolver.destroy
+
+    def interrupted(self, alpha):
+        raise KeyboardInterrupt
+
+    def failing_clean_up(self):
+        clean_up(self)  # the real clean-up (the scene's options leave the database) ...
+        raise PETSc.Error(76)  # ... then the error MUMPS's MatDestroy raised
+
+    network = build_network(perturbed_lattice(6, 6, seed=1))
+    system = GlobalSystem(network, ContactLaw(1.0, 0.5), MPI.COMM_SELF)
+    monkeypatch.setattr(global_solve.GlobalSolver, "solve", interrupted)
+    monkeypatch.setattr(global_solve.GlobalSolver, "destroy", failing_clean_up)
+    with pytest.raises(KeyboardInterrupt):
+        global_solve.solve_global(system, loadings=("K",))
+    system.destroy()

@@ -24,6 +24,7 @@ low: the runner also reports Maxwell's count).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -367,12 +368,20 @@ def solve_global(system: GlobalSystem, loadings=None, pin_node: int = 0,
             res_f[name], res_m[name], floor[name] = equilibrium_residual(
                 system, alphas[name], fields[name])
         residual_s = time.perf_counter() - t0
-        return Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
+        solution = Solution(fields=fields, residual_force=res_f, residual_moment=res_m,
                         residual_floor=floor, floppy_modes=solver.floppy_modes, iterations=its,
                         negative_pivots=solver.negative_pivots, linear_residual=linear,
                         linear_floor=linear_floor,
                         timings={"factorisation_s": solver.setup_s, "solves_s": solves_s,
                                  "residual_s": residual_s},
                         options=solver.options, unused_options=solver.unused_options())
-    finally:
-        solver.destroy()  # also takes the scene's options out of the database
+    except BaseException:
+        # the solve did not finish (an error, or Ctrl-C through granfem.cli's Interrupts):
+        # the collective clean-up can fail where another rank has already left (MUMPS's
+        # MatDestroy, INFOG(1) = -3, seen under SIGINT to both ranks), and the first
+        # exception is the one to report
+        with contextlib.suppress(PETSc.Error):
+            solver.destroy()
+        raise
+    solver.destroy()  # also takes the scene's options out of the database
+    return solution
